@@ -96,10 +96,10 @@ def main(argv=None) -> int:
         model = mc.envelope_model(ctx, e["upper"], e["lower"], e["band"])
         A = mc.sample_envelope(model, 0, 1, 0)
         t0 = time.perf_counter()
-        fast = mc.trace_trials(ctx, model, A, want_T=True)
+        fast = mc.trace_trials(ctx, model, A)
         t_fast = time.perf_counter() - t0
         t0 = time.perf_counter()
-        exact = mc.trace_trials(ctx, model, A[:2], method="exact", want_T=True)
+        exact = mc.trace_trials(ctx, model, A[:2], method="exact")
         t_exact = (time.perf_counter() - t0) / 2 * len(A)
         dT = float(np.max(np.abs(fast.T_fixed[:2] - exact.T_fixed)))
         print(f"one block of {len(A)} trials: fast path {t_fast:.3f} s, exact path {t_exact:.2f} s "
@@ -133,10 +133,12 @@ def main(argv=None) -> int:
                 n_rays = args.trials * ctx.N
                 rows.append([b, name, f"{wall:.1f}", f"{tr['seconds']:.1f}",
                              f"{args.trials / tr['seconds']:.0f}", f"{n_rays / tr['seconds'] / 1e6:.2f}",
-                             f"{100 * bd['yield_trials']:.1f}%", f"{bd['worst_pv_waves']['median']:.3f}",
+                             f"{100 * bd['yield_trials']:.1f}%",
+                             f"{100 * bd['by_reference']['chief']['yield_trials']:.1f}%",
+                             f"{bd['worst_pv_waves']['median']:.3f}",
                              f"{bd['worst_pv_waves']['max']:.3f}", str(tr["exact_retraces"]),
                              f"{tr['model_max_sag_error_mm']:.1e}", same or "-", f"{la:.1f}" if la is not None else "-"])
-        print_table(["band", "executor", "wall (s)", "trials (s)", "trials/s", "M rays/s", "yield", "PV med",
+        print_table(["band", "executor", "wall (s)", "trials (s)", "trials/s", "M rays/s", "yield", "yield (chief)", "PV med",
                      "PV max", "exact", "model err (mm)", "same CSV", "load"], rows,
                     title=f"\nenvelope Monte Carlo, {args.trials} trials per band (goal: <= 60 s wall)")
         if args.traditional:

@@ -77,6 +77,7 @@ def register(app: typer.Typer) -> None:
         resume: bool = typer.Option(False, "--resume", help="Keep the finished trials of an interrupted run and compute the rest."),
         threshold: Optional[float] = typer.Option(None, "--threshold", help="W_exp in waves (default: the analysis threshold)."),
         walk_steps: int = typer.Option(4, "--walk-steps", help="Hit-and-run moves per envelope trial."),
+        reference: str = typer.Option("fixed", "--reference", help="PV that decides pass/fail: fixed (the nominal reference spheres, as the analysis constrains), centroid (chief-ray sphere less piston and tilt) or chief (OpticStudio 'to chief'). All three yields are reported."),
         figures: bool = typer.Option(True, "--figures/--no-figures", help="Write PV histograms into RUN_DIR/figures/."),
         as_json: bool = typer.Option(False, "--json", help="Print montecarlo.yaml as JSON."),
     ):
@@ -92,7 +93,8 @@ def register(app: typer.Typer) -> None:
             with ctx:
                 res = montecarlo(run_dir, bands=band or None, trials=trials, seed=seed, jobs=jobs, scheduler=scheduler,
                                  traditional=traditional, traditional_trials=traditional_trials, threshold=threshold,
-                                 resume=resume, walk_steps=walk_steps, figures=figures, progress=cb)
+                                 resume=resume, walk_steps=walk_steps, reference=reference, figures=figures,
+                                 progress=cb)
         except MonteCarloInterrupted as exc:
             from rich.console import Console
             from rich.markup import escape
@@ -113,9 +115,13 @@ def register(app: typer.Typer) -> None:
         con.print(f"[bold]{doc.get('system')}[/bold] surface {doc['surface']}: W_exp {doc['threshold_waves']:g} λ PV, "
                   f"{doc['fields']} fields × {doc['rays_per_field']} rays, {st['trials']} trials per band, seed {st['seed']}, "
                   f"{st.get('executor')}; nominal max PV {doc['nominal_pv_waves']['max']:.4f} λ")
+        ref = doc.get("reference", "fixed")
+        others = [r for r in ("fixed", "centroid", "chief") if r != ref]
+        con.print(f"pass/fail on the PV to the [bold]{ref}[/bold] reference ({doc.get('pv_definition')}); "
+                  f"yields to the {' and '.join(others)} references alongside")
         t = Table(show_header=True, header_style="bold")
-        for col in ("band", "trials", "yield", "yield 95% CI", "pair yield", "PV med (λ)", "PV p95 (λ)",
-                    "PV max (λ)", "var. RMS (µm)", "σ90 trad (µm)", "ratio", "exact", "time (s)"):
+        for col in ("band", "trials", f"yield ({ref})", "yield 95% CI", "pair yield", *[f"yield ({r})" for r in others],
+                    "PV med (λ)", "PV p95 (λ)", "PV max (λ)", "var. RMS (µm)", "σ90 trad (µm)", "ratio", "exact", "time (s)"):
             t.add_column(col, justify="right")
         trad = doc.get("traditional")
         earlier = [bd for bd in doc["bands"] if bd.get("earlier")]
@@ -124,8 +130,10 @@ def register(app: typer.Typer) -> None:
                 continue
             b = bd["band"]
             w = bd["worst_pv_waves"]
+            byr = bd.get("by_reference", {})
             t.add_row(f"{b['lo']:g}:{b['hi']:g}", str(bd["trials"]), _pct(bd["yield_trials"]),
                       _interval(bd["yield_trials_interval"], pct=True), _pct(bd["yield_pairs"]),
+                      *[_pct(byr.get(r, {}).get("yield_trials")) for r in others],
                       _fmt(w.get("median")), _fmt(w.get("p95")), _fmt(w.get("max")), _fmt(bd["variation_rms_um"]),
                       _fmt(bd.get("traditional_sigma_90_um")), _fmt(bd.get("variation_rms_over_sigma_90"), ".3g"),
                       str(bd["trace"]["exact_retraces"]), _fmt(bd["trace"]["seconds"], ".1f"))
@@ -144,7 +152,10 @@ def register(app: typer.Typer) -> None:
                       + f"traditional tolerance ({trad['terms']}, {trad['trials']} trials per σ): σ_90 = "
                       f"{trad['sigma_90_um']:.4g} µm RMS, 95% interval {_interval(trad['sigma_90_interval_um'], spec='.4g')} µm; "
                       f"pass share there {_pct(trad['pass_share_at_sigma_90'])} "
-                      f"(Wilson 95% {_interval(trad['pass_share_interval'], pct=True)}), "
-                      f"{len(trad['evaluations'])} σ evaluated in {trad['seconds']:.1f} s")
+                      f"(Wilson 95% {_interval(trad['pass_share_interval'], pct=True)}; PV to the "
+                      f"{trad.get('reference', 'chief')} reference"
+                      + "".join(f", {r} {_pct(v['yield_trials'])}" for r, v in trad.get("by_reference_at_sigma_90", {}).items()
+                                if r != trad.get("reference"))
+                      + f"), {len(trad['evaluations'])} σ evaluated in {trad['seconds']:.1f} s")
         con.print(f"results in {run_dir}/montecarlo.yaml and {run_dir}/montecarlo/"
                   + (" (figures in figures/)" if doc.get("figures") else ""))

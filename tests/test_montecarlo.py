@@ -135,7 +135,9 @@ def test_sampling_and_tracing_do_not_depend_on_memory_alignment(loaded):
                                     G=_at_offset(model.G, k), Q=_at_offset(model.Q, k), envelope=env)
         A = mc.sample_envelope(moved, 1, 2, 0)
         assert np.array_equal(A, ref_A)
-        assert np.array_equal(mc.trace_trials(ctx, moved, _at_offset(A, k)).pv, ref_pv)
+        pv = mc.trace_trials(ctx, moved, _at_offset(A, k)).pv
+        assert set(pv) == set(mc.REFERENCES)
+        assert all(np.array_equal(pv[name], ref_pv[name]) for name in mc.REFERENCES)
 
 
 def test_traditional_shapes_have_unit_rms_over_the_footprint_grid(loaded):
@@ -160,25 +162,30 @@ def test_batched_overlay_matches_tracing_each_trial_separately(loaded):
     A = mc.sample_envelope(model, 0, 5, 0)[:6]
     for scale in (1.0, 30.0):
         As = A * scale
-        fast = mc.trace_trials(ctx, model, As, want_T=True)
-        exact = mc.trace_trials(ctx, model, As, method="exact", want_T=True)
+        fast = mc.trace_trials(ctx, model, As)
+        exact = mc.trace_trials(ctx, model, As, method="exact")
         for i, a in enumerate(As):
             ev = evaluate(setup, model.err.with_coefficients(a))     # the tracer, one trial at a time
             assert ev.valid.all() and exact.valid[i].all()
             assert np.max(np.abs(exact.T_fixed[i] - ev.T)) <= 1e-12
             assert np.max(np.abs(fast.T_fixed[i] - ev.T)) <= 1e-12
-        assert np.max(np.abs(fast.pv - exact.pv)) < 1e-8
+        for name in mc.REFERENCES:
+            assert np.max(np.abs(fast.pv[name] - exact.pv[name])) < 1e-8
         assert np.all(fast.model_sag_error < mc.MODEL_SAG_TOL)
-    # zero error: the nominal PV per field
+    # zero error: the nominal PV per field (the fixed and the chief-ray sphere coincide there)
     z = mc.trace_trials(ctx, model, np.zeros((2, model.p)))
-    assert np.allclose(z.pv, ctx.nominal_pv[None, :], atol=1e-9)
+    nom = mc.nominal_pv(ctx)
+    for name in mc.REFERENCES:
+        assert np.allclose(z.pv[name], nom[name][None, :], rtol=0, atol=1e-9)
+    assert np.allclose(nom["fixed"], ctx.nominal_pv, rtol=0, atol=1e-9)
+    assert np.allclose(nom["chief"], ctx.nominal_pv, rtol=0, atol=1e-9)
 
 
 def test_local_model_at_large_errors_and_the_exact_fallback(loaded, monkeypatch):
     _, _, setup, ctx, _ = loaded
     model, _ = _model(loaded, "slope_0_inf")
     A = mc.sample_envelope(model, 0, 5, 0)[:3] * 3000.0      # ~0.4 mm of sag, PV ~ 1e4 waves
-    fast = mc.trace_trials(ctx, model, A, want_T=True)
+    fast = mc.trace_trials(ctx, model, A)
     # the second-order model still holds this low-order basis closely (spot check) ...
     assert np.all(fast.model_sag_error < 1e-12) and np.all(fast.model_slope_error < 1e-9)
     # ... but these trials are aberrated by ~1e4 waves, where a 1e-10 rad slope error moves the
@@ -188,7 +195,7 @@ def test_local_model_at_large_errors_and_the_exact_fallback(loaded, monkeypatch)
     assert fast.exact.any()
     # force the fallback for every trial with a negative tolerance
     monkeypatch.setattr(mc, "MODEL_SAG_TOL", -1.0)
-    forced = mc.trace_trials(ctx, model, A, want_T=True)
+    forced = mc.trace_trials(ctx, model, A)
     assert forced.exact.all()
     for i, a in enumerate(A):
         ev = evaluate(setup, model.err.with_coefficients(a))
@@ -223,20 +230,29 @@ def test_batched_overlay_shape_interface(loaded):
                        rtol=0, atol=1e-15)
 
 
-def test_pv_is_referenced_to_the_trials_own_chief_ray(loaded):
-    # independent truth: trace the perturbed system the normal way (surfvar.wavefront.trace, with
-    # its own exit pupil and reference spheres); the reference radius differs from the nominal one
-    # only by the error's tiny effect on the exit pupil
+def test_pv_under_each_reference_matches_an_independent_trace(loaded):
+    # independent truth for "chief" and "centroid": trace the perturbed system the normal way
+    # (surfvar.wavefront.trace, with its own exit pupil and reference spheres, PV to chief and to
+    # centroid); its reference radius differs from the nominal one only by the error's tiny effect
+    # on the exit pupil. For "fixed": the analysis' own evaluation (engine.evaluate) of the OPL to
+    # the fixed nominal spheres, one trial at a time.
     from surfvar.wavefront import trace
 
     _, system, setup, ctx, _ = loaded
     model, _ = _model(loaded, "slope_0_2")
-    A = mc.sample_envelope(model, 2, 9, 0)[:3]
+    A = mc.sample_envelope(model, 2, 9, 0)[:3] * 5.0     # a few times the envelope: PVs well apart
     tr = mc.trace_trials(ctx, model, A)
+    lam = setup.wavelength_mm
     for i, a in enumerate(A):
-        res = trace(setup.perturbed(model.err.with_coefficients(a)), fields=setup.fields, pupil=setup.pupil)
-        pv = np.array([r.pv for r in res.results])
-        assert np.max(np.abs(pv - tr.pv[i])) < 1e-6
+        err = model.err.with_coefficients(a)
+        res = trace(setup.perturbed(err), fields=setup.fields, pupil=setup.pupil)
+        assert np.max(np.abs(np.array([r.pv for r in res.results]) - tr.pv["chief"][i])) < 1e-6
+        assert np.max(np.abs(np.array([r.pv_centroid for r in res.results]) - tr.pv["centroid"][i])) < 1e-6
+        T = evaluate(setup, err).T.reshape(setup.F, setup.R)
+        assert np.max(np.abs(np.ptp(T, axis=1) / lam - tr.pv["fixed"][i])) < 1e-9
+    # the three are different numbers (so the test above tells them apart)
+    assert np.min(np.abs(tr.pv["chief"] - tr.pv["fixed"])) > 1e-4
+    assert np.min(np.abs(tr.pv["chief"] - tr.pv["centroid"])) > 1e-4
 
 
 # ---------------------------------------------------------------------------------------------
@@ -262,12 +278,28 @@ def test_yields_and_outputs(run):
         assert np.array_equal(rows[:, 1], rows[:, 2:5].max(axis=1))
         assert bd["yield_trials"] == np.mean(rows[:, 1] <= THRESHOLD)
         assert bd["yield_pairs"] == np.mean(rows[:, 2:5] <= THRESHOLD)
+        # the worst PV under every reference, the default (fixed) being the per-field columns
+        assert header[-3:] == ["worst_pv_fixed", "worst_pv_centroid", "worst_pv_chief"]
+        assert bd["reference"] == "fixed" and np.array_equal(rows[:, -3], rows[:, 1])
+        for j, name in enumerate(mc.REFERENCES):
+            assert bd["by_reference"][name]["yield_trials"] == np.mean(rows[:, len(header) - 3 + j] <= THRESHOLD)
         assert bd["variation_rms_um"] > 0
     by = {bd["key"]: bd for bd in doc["bands"]}
     # with the slope band the envelope holds: high yield at the analysis threshold
     assert by["slope_0_2"]["yield_trials"] >= 0.9
     # without a slope limit surfaces inside the sag envelope may be steep and fail (the paper's point)
     assert by["slope_0_inf"]["slope_urad"]["max"] > 5 * by["slope_0_2"]["slope_urad"]["max"]
+    # pass/fail on another reference: the same trials, that reference's PV in the per-field columns
+    ch = mc.montecarlo(run, bands=["0:2"], trials=48, seed=1, jobs=1, reference="chief", figures=False)
+    cb = ch.summary["bands"][0]
+    assert cb["reference"] == "chief" and ch.summary["pv_definition"].endswith("'to chief'; waves)")
+    assert cb["yield_trials"] == by["slope_0_2"]["by_reference"]["chief"]["yield_trials"]
+    assert cb["by_reference"] == by["slope_0_2"]["by_reference"]
+    lines = _csv(run, "slope_0_2").splitlines()
+    rows = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    assert np.array_equal(rows[:, 1], rows[:, -1])
+    with pytest.raises(InputError, match="--reference 'best'"):
+        mc.montecarlo(run, bands=["0:2"], trials=16, jobs=1, reference="best", figures=False)
     # a threshold below the nominal PV: nothing passes
     low = mc.montecarlo(run, bands=["0:2"], trials=16, jobs=1, threshold=0.5 * float(np.max(res.summary["nominal_pv_waves"]["max"])),
                         figures=False)
@@ -412,7 +444,7 @@ def test_traditional_sigma90_brackets_a_pass_share_of_ninety_percent(run, loaded
     worst = []
     for blk in range(15):
         C = mc.traditional_shapes(model, 12345, blk) * (s90 * 1e-3)
-        worst.append(np.max(mc.trace_trials(ctx, model, C).pv, axis=1))
+        worst.append(np.max(mc.trace_trials(ctx, model, C).pv[td["reference"]], axis=1))
     worst = np.concatenate(worst)
     k = int(np.sum(worst <= THRESHOLD))
     assert binom.ppf(0.0005, worst.size, 0.9) <= k <= binom.ppf(0.9995, worst.size, 0.9)
@@ -477,8 +509,9 @@ def test_figures_are_written_when_plots_provides_them(run):
 # the paper-sized case (slow)
 # ---------------------------------------------------------------------------------------------
 
-@pytest.mark.slow
-def test_two_mirror_paper_bands(tmp_path):
+def _two_mirror_run(tmp_path):
+    """The paper's second example on the bundled two-mirror sample: M2, W_exp 0.6 λ, 31 fields
+    over the 1° x 1° field, polar 21x21 pupil, 70 Zernike terms, bands 0-0.5, 1-1.5, 6-8 µrad."""
     import surfvar
     from surfvar import samples
 
@@ -494,20 +527,41 @@ def test_two_mirror_paper_bands(tmp_path):
     run = tmp_path / "run"
     analyze(system, k, 0.6, ["0:0.5", "1:1.5", "6:8"], fields=fields, pupil="polar:21x21", terms=70, run_dir=run,
             source=str(src), forward_check=False)
+    return run
+
+
+def test_two_mirror_bands_hold_with_a_few_hundred_trials(tmp_path):
+    # the must-show of the paper's Fig. 16 at test size: 192 trials per band; the traditional
+    # tolerance with 60 trials per σ
+    run = _two_mirror_run(tmp_path)
+    res = mc.montecarlo(run, trials=192, seed=0, jobs=1, traditional=True, traditional_trials=60, figures=False)
+    s90 = res.summary["traditional"]["sigma_90_um"]
+    assert 0.01 < s90 < 0.05
+    for bd in res.summary["bands"]:
+        assert bd["yield_trials"] >= 0.9, bd["key"]
+        assert bd["variation_rms_um"] > 5 * s90
+        assert bd["traditional_sigma_90_um"] == s90
+
+
+@pytest.mark.slow
+def test_two_mirror_paper_bands(tmp_path):
+    run = _two_mirror_run(tmp_path)
     res = mc.montecarlo(run, trials=2000, seed=0, traditional=True, traditional_trials=300, figures=False)
     by = {bd["key"]: bd for bd in res.summary["bands"]}
     for bd in by.values():
         assert bd["trace"]["exact_retraces"] == 0
         assert bd["variation_rms_um"] > res.summary["traditional"]["sigma_90_um"]
         assert bd["distinct_trials"] == 2000
-    # the low-slope bands: the envelope holds (paper: >= 90 %)
-    assert by["slope_0_0p5"]["yield_trials"] >= 0.9 and by["slope_1_1p5"]["yield_trials"] >= 0.9
-    # 6:8 µrad: the band's surfaces sit on its lower bound (6 µrad); trials with more slope than
-    # they have fail more often (measured: ~98 % pass at S < 6.5 µrad, ~56 % at S > 7.5 µrad;
-    # 86 % overall) -- the slope effect, which the sag envelope alone does not bound
+    # the envelope holds in every band (paper: >= 90 %), on the PV the analysis constrains
+    for bd in by.values():
+        assert bd["reference"] == "fixed" and bd["yield_trials"] >= 0.9, bd["key"]
+        assert bd["by_reference"]["centroid"]["yield_trials"] >= 0.9, bd["key"]
+    # referenced to each trial's chief ray the steep band loses trials (measured 85-86 %): the
+    # chief ray's own deflection by the error's local slope tilts the re-centred sphere; the
+    # gentle bands are unaffected
+    ch = {key: bd["by_reference"]["chief"]["yield_trials"] for key, bd in by.items()}
+    assert ch["slope_0_0p5"] >= 0.9 and ch["slope_1_1p5"] >= 0.9
+    assert ch["slope_6_8"] < by["slope_6_8"]["yield_trials"] - 0.05
     d = np.genfromtxt(run / "montecarlo" / "slope_6_8_trials.csv", delimiter=",", names=True)
-    ok = d["worst_pv_waves"] <= 0.6
-    near = d["slope_urad"] < 6.5
-    assert ok[near].mean() >= 0.9
-    assert d["slope_urad"][~ok].mean() > d["slope_urad"][ok].mean()
-    assert by["slope_6_8"]["yield_trials"] >= 0.75
+    fails = d["worst_pv_chief"] > 0.6
+    assert d["slope_urad"][fails].mean() > d["slope_urad"][~fails].mean()

@@ -60,13 +60,36 @@ start); every trial is nevertheless feasible, independent of the others, and rep
 
 PV per field
 ------------
-For each trial and field the reference sphere is re-centred on the trial's own chief-ray image
-point (the pupil-centre ray: every pupil grid with a centre puts it at index 0; a grid without
-one is refused) with the nominal exit-pupil distance (the field's nominal ReferenceSphere radius,
-signed; a telecentric field keeps the plane normal to the trial's chief ray). Each ray is
-continued along its image-space line to that sphere
-(:func:`~surfvar.wavefront.opl_at_reference`); PV = (max − min) of the OPL over the field's
-rays, in waves at the analysis wavelength. A field with a lost ray has PV = NaN and fails.
+Each trial's rays are continued along their image-space lines to a reference sphere and
+PV = (max − min) of the OPL over the field's rays, in waves at the analysis wavelength (a field
+with a lost ray has PV = NaN and fails). Three references are computed for every trial; the
+``reference`` argument (``--reference``) says which one decides pass/fail, and the yields under
+all three are reported (``by_reference`` in montecarlo.yaml, ``worst_pv_<reference>`` columns in
+the CSV):
+
+* ``fixed`` (default): the field's nominal reference sphere, held fixed — exactly the OPL the
+  analysis constrained (DESIGN.md §5.1, Eqs. 3–4: the band's claim is "every ray's OPL to the
+  fixed sphere lies within λ·W_exp/2 of the nominal chief ray's"). A trial that shifts the image
+  point is charged for it as wavefront tilt. This is the like-for-like check of the envelope.
+* ``centroid``: the sphere of the nominal radius centred on the trial's own chief-ray image point,
+  less the area-weighted least-squares piston and tilt over the pupil (the fit of
+  :func:`surfvar.wavefront.wavefront_stats`; OpticStudio's "referenced to centroid"): what an
+  interferometer reports after removing tilt.
+* ``chief``: the same re-centred sphere without the tilt fit (OpticStudio's wavefront-map default,
+  :func:`surfvar.wavefront.trace` ``pv``). The pupil-centre ray must be at index 0 (every pupil
+  grid with a centre puts it there; a grid without one is refused); a telecentric field keeps the
+  plane normal to the trial's chief ray.
+
+Why ``fixed`` and not ``chief`` is the default: re-centring on one ray makes the PV depend on the
+error's local slope where that ray meets the surface. A slope δ there deflects the chief ray by
+2δ, moves its image point, and the re-centred sphere tilts the whole wavefront by that amount —
+a tilt the field's other rays do not share, so it is not removed, it is added. On the bundled
+two-mirror sample (M2, W_exp 0.6 λ, 31 fields × 21×21 rays, 70 Zernike terms, seed 0) this is
+what decides the steep band: band 6–8 µrad yields 96 % (fixed) and 96 % (centroid) but 86 %
+(chief) over 400 trials, and the excess PV chief − centroid correlates with the error's slope at
+the chief-ray hit (r = 0.72 over (trial, field) pairs). The same holds for the traditional
+irregularity: at the fixed-reference σ_90 only ~12 % of the trials pass to the chief reference.
+For the gentle bands (0–0.5, 1–1.5 µrad) the three agree (all 100 %).
 
 The traditional tolerance
 -------------------------
@@ -172,7 +195,7 @@ import numpy as np
 from ..errors import AnalysisError, InputError
 
 __all__ = [
-    "BLOCK", "WALK_STEPS", "TRADITIONAL_TERMS", "RayContext", "OverlayModel", "BatchedOverlay",
+    "BLOCK", "WALK_STEPS", "REFERENCES", "TRADITIONAL_TERMS", "RayContext", "OverlayModel", "BatchedOverlay",
     "BlockTrace", "build_context", "envelope_model", "traditional_model", "sample_envelope",
     "traditional_shapes", "trace_trials", "wilson_interval", "quantile_ranks", "montecarlo",
     "MonteCarloResult", "load_run", "MonteCarloInterrupted",
@@ -201,6 +224,16 @@ FD_STEP = 1e-3
 #: Relative shrink of every hit-and-run chord toward the current point.
 CHORD_SHRINK = 1e-9
 SAMPLER_VERSION = "hit-and-run/1"
+#: PV references (module docstring, "PV per field"); the first is the default.
+REFERENCES = ("fixed", "centroid", "chief")
+PV_DEFINITIONS = {
+    "fixed": "per field: max - min OPL to the field's nominal reference sphere, held fixed as in the analysis "
+             "(Eqs. 3-4; waves); NaN (fail) if a ray is lost",
+    "centroid": "per field: max - min of the OPL to a sphere centred on the trial's chief-ray image point, less its "
+                "area-weighted least-squares piston and tilt over the pupil (OpticStudio 'to centroid'; waves)",
+    "chief": "per field: max - min OPL to a sphere centred on the trial's chief-ray image point with the nominal "
+             "exit-pupil radius (OpticStudio 'to chief'; waves)",
+}
 TRAD_TAG = zlib.crc32(b"traditional") & 0x7FFFFFFF
 SIGMA_RTOL = 2e-3
 CONFIDENCE = 0.95
@@ -267,7 +300,11 @@ class RayContext:
     grid_x: np.ndarray          # footprint grid points (area RMS)
     grid_y: np.ndarray
     fermat_factor: np.ndarray   # (N,) (n_in d_in - n_out d_out)·z at the nominal hits
-    nominal_pv: np.ndarray      # (F,) waves
+    nominal_pv: np.ndarray      # (F,) waves, to the fixed nominal reference spheres
+    # piston + tilt over the pupil (the "to centroid" fit of surfvar.wavefront.wavefront_stats):
+    # sqrt of the pupil area weights (R,) and an orthonormal basis (R, 3) of sw·[1, px, py]
+    tilt_sw: np.ndarray = None
+    tilt_q: np.ndarray = None
 
     @property
     def N(self) -> int:
@@ -340,6 +377,8 @@ def build_context(system, surface, fields, pupil, wavelength: float | None = Non
     refs = setup.refs
     W = (setup.T0_chief[setup.field_of_ray] - setup.T0) / setup.wavelength_mm
     W = W.reshape(setup.F, setup.R)
+    sw = np.sqrt(np.asarray(pg.weights, float))
+    q, _ = np.linalg.qr(sw[:, None] * np.stack([np.ones_like(sw), pg.px, pg.py], axis=1))
     key_src = json.dumps({"system": _system_hash(system), "k": k, "fields": [setup.fields.x.tolist(), setup.fields.y.tolist()],
                           "pupil": [pg.px.tolist(), pg.py.tolist()], "wavelength": setup.wavelength_um})
     ctx = RayContext(
@@ -353,7 +392,7 @@ def build_context(system, surface, fields, pupil, wavelength: float | None = Non
         ref_direction=np.stack([r.direction for r in refs]), n_image=float(setup.n_image),
         footprint=setup.footprint, grid_x=X[mask].copy(), grid_y=Y[mask].copy(),
         fermat_factor=np.asarray(_nominal_fermat(setup), float),
-        nominal_pv=W.max(axis=1) - W.min(axis=1))
+        nominal_pv=W.max(axis=1) - W.min(axis=1), tilt_sw=sw, tilt_q=np.ascontiguousarray(q))
     return ctx
 
 
@@ -837,8 +876,9 @@ class BlockTrace:
 
     Attributes
     ----------
-    pv : ndarray, shape (nb, F)
-        PV (waves) per trial and field to the re-centred reference sphere; NaN if a ray was lost.
+    pv : dict of ndarray, shape (nb, F)
+        PV (waves) per trial and field under each reference of :data:`REFERENCES` (``"fixed"``,
+        ``"centroid"``, ``"chief"``; module docstring); NaN if a ray was lost.
     lost : ndarray of int, shape (nb,)
         Lost rays per trial.
     T_fixed : ndarray, shape (nb, N)
@@ -851,7 +891,7 @@ class BlockTrace:
         Trials traced with the exact overlay.
     """
 
-    pv: np.ndarray
+    pv: dict
     lost: np.ndarray
     T_fixed: np.ndarray
     valid: np.ndarray
@@ -971,33 +1011,49 @@ def _sphere_opl(cx, cy, cz, r, dx, dy, dz, n_img, x, y, z, l, m, n, opl):
     return opl + n_img * s
 
 
-def _pv_and_T(ctx: RayContext, st, nb: int, want_T: bool):
+def _pv_and_T(ctx: RayContext, st, nb: int):
+    """PV per trial and field under every reference of :data:`REFERENCES`, the OPL to the fixed
+    spheres, lost rays and the valid mask (module docstring, "PV per field")."""
+    from ..wavefront import opl_at_reference
+
     F, R = ctx.F, ctx.R
     sh = (nb, F, R)
     x, y, z = st.x.reshape(sh), st.y.reshape(sh), st.z.reshape(sh)
     l, m, n = st.l.reshape(sh), st.m.reshape(sh), st.n.reshape(sh)
     T = st.opl.reshape(sh)
     V = st.valid.reshape(sh)
+    # chief: a sphere of the nominal radius centred on the trial's own chief-ray image point
     r = ctx.ref_radius[None, :, None]
-    Tr = _sphere_opl(x[:, :, :1], y[:, :, :1], z[:, :, :1], r, l[:, :, :1], m[:, :, :1], n[:, :, :1], ctx.n_image,
+    Tc = _sphere_opl(x[:, :, :1], y[:, :, :1], z[:, :, :1], r, l[:, :, :1], m[:, :, :1], n[:, :, :1], ctx.n_image,
                      x, y, z, l, m, n, T)
-    ok = V.all(axis=2)
+    # fixed: the nominal reference spheres the analysis holds fixed (engine.evaluate's T)
+    Tf = opl_at_reference(ctx.ref_centre[None, :, None, :], ctx.ref_radius[None, :, None],
+                          ctx.ref_direction[None, :, None, :], ctx.n_image,
+                          np.stack([x, y, z], axis=-1), np.stack([l, m, n], axis=-1), T)
+    # centroid: the chief-referenced OPL less its area-weighted least-squares piston and tilt
+    sw = ctx.tilt_sw
     with np.errstate(invalid="ignore"):
-        pv = (Tr.max(axis=2) - Tr.min(axis=2)) / ctx.wavelength_mm
-    pv = np.where(ok & np.isfinite(pv), pv, np.nan)
+        Y = Tc * sw
+        Tt = Tc - ((Y @ ctx.tilt_q) @ ctx.tilt_q.T) / sw
+    ok = V.all(axis=2)
+    pv = {}
+    for name, O in (("fixed", Tf), ("centroid", Tt), ("chief", Tc)):
+        with np.errstate(invalid="ignore"):
+            p = (O.max(axis=2) - O.min(axis=2)) / ctx.wavelength_mm
+        pv[name] = np.where(ok & np.isfinite(p), p, np.nan)
     lost = (~V).reshape(nb, -1).sum(axis=1)
-    T_fixed = None
-    if want_T:
-        from ..wavefront import opl_at_reference
-
-        P = st.positions().reshape(nb, F, R, 3)
-        D = st.directions().reshape(nb, F, R, 3)
-        T_fixed = opl_at_reference(ctx.ref_centre[None, :, None, :], ctx.ref_radius[None, :, None],
-                                   ctx.ref_direction[None, :, None, :], ctx.n_image, P, D, T).reshape(nb, -1)
-    return pv, lost, T_fixed, V.reshape(nb, -1)
+    return pv, lost, Tf.reshape(nb, -1), V.reshape(nb, -1)
 
 
-def _trace_exact(ctx: RayContext, model: OverlayModel, A: np.ndarray, want_T: bool):
+def nominal_pv(ctx: RayContext) -> dict:
+    """PV (waves) per field of the nominal system under every reference: ``{name: (F,)}``."""
+    with _OneBlasThread():
+        st = _after_k(ctx, ctx.t0[None, :], ctx.sx0[None, :], ctx.sy0[None, :])
+        pv, *_ = _pv_and_T(ctx, st, 1)
+    return {name: v[0] for name, v in pv.items()}
+
+
+def _trace_exact(ctx: RayContext, model: OverlayModel, A: np.ndarray):
     from ..shapes import SumShape
 
     nb = A.shape[0]
@@ -1009,23 +1065,22 @@ def _trace_exact(ctx: RayContext, model: OverlayModel, A: np.ndarray, want_T: bo
                                      np.tile(ctx.l, nb), np.tile(ctx.m, nb), np.tile(ctx.n, nb),
                                      np.tile(ctx.t0, nb), rows)
     st = _after_k(ctx, t.reshape(nb, N), zx.reshape(nb, N), zy.reshape(nb, N), bad.reshape(nb, N))
-    return _pv_and_T(ctx, st, nb, want_T)
+    return _pv_and_T(ctx, st, nb)
 
 
-def trace_trials(ctx: RayContext, model: OverlayModel, A, method: str = "local", want_T: bool = False) -> BlockTrace:
+def trace_trials(ctx: RayContext, model: OverlayModel, A, method: str = "local") -> BlockTrace:
     """Trace trials (coefficient rows ``A``, shape (nb, p), mm) from the rays in front of k.
 
     ``method="local"``: the second-order surface model along each ray with the spot check and
     exact re-trace of any trial that fails it (module docstring); ``"exact"``: the exact overlay
-    for every trial (Newton iteration, :class:`BatchedOverlay`). ``want_T`` also returns the
-    OPLs to the fixed nominal reference spheres.
+    for every trial (Newton iteration, :class:`BatchedOverlay`).
     """
     A = np.atleast_2d(np.asarray(A, float))
     nb = A.shape[0]
     if A.shape[1] != model.p:
         raise AnalysisError(f"trace_trials: coefficient rows have {A.shape[1]} entries, the model {model.p}")
     if method == "exact":
-        pv, lost, T, V = _trace_exact(ctx, model, A, want_T)
+        pv, lost, T, V = _trace_exact(ctx, model, A)
         z = np.zeros(nb)
         return BlockTrace(pv, lost, T, V, z, z.copy(), np.ones(nb, bool))
     if method != "local":
@@ -1033,14 +1088,14 @@ def trace_trials(ctx: RayContext, model: OverlayModel, A, method: str = "local",
     t, zx, zy, delta = _local_hits(ctx, model, A)
     dz, ds = _spot_check(ctx, model, A, t, zx, zy, delta)
     st = _after_k(ctx, t, zx, zy)
-    pv, lost, T, V = _pv_and_T(ctx, st, nb, want_T)
+    pv, lost, T, V = _pv_and_T(ctx, st, nb)
     redo = np.flatnonzero((dz > MODEL_SAG_TOL) | (ds > MODEL_SLOPE_TOL))
     exact = np.zeros(nb, bool)
     for i in redo:
-        pv_i, lost_i, T_i, V_i = _trace_exact(ctx, model, A[i:i + 1], want_T)
-        pv[i], lost[i], V[i] = pv_i[0], lost_i[0], V_i[0]
-        if want_T:
-            T[i] = T_i[0]
+        pv_i, lost_i, T_i, V_i = _trace_exact(ctx, model, A[i:i + 1])
+        for name in pv:
+            pv[name][i] = pv_i[name][0]
+        lost[i], V[i], T[i] = lost_i[0], V_i[0], T_i[0]
         exact[i] = True
     return BlockTrace(pv, lost, T, V, dz, ds, exact)
 
@@ -1171,7 +1226,8 @@ def _run_blocks_1(ctx: RayContext, spec: dict, blocks: Sequence[int], params: di
             A = traditional_shapes(model, params["seed"], int(b)) * params["sigma_mm"]
         tr = trace_trials(ctx, model, A)
         out.append({
-            "block": int(b), "pv": tr.pv, "lost": tr.lost,
+            "block": int(b), "pv": tr.pv[params["reference"]], "lost": tr.lost,
+            "worst_by": {name: _worst(tr.pv[name]) for name in REFERENCES},
             "sag_rms_um": np.sqrt(np.maximum(_quad(A, model.Q), 0.0)) * 1e3,
             "slope_urad": _slope(model.G, A) * 1e6,
             "model_sag_error": tr.model_sag_error, "model_slope_error": tr.model_slope_error,
@@ -1423,6 +1479,11 @@ def _quantiles(v: np.ndarray) -> dict:
     return d
 
 
+def _worst(PV: np.ndarray) -> np.ndarray:
+    """Worst-field PV per trial (rows of ``PV``); NaN where any field is NaN (a lost ray)."""
+    return np.where(np.all(np.isfinite(PV), axis=-1), np.max(np.where(np.isfinite(PV), PV, -np.inf), axis=-1), np.nan)
+
+
 def _sorted_worst(worst: np.ndarray) -> np.ndarray:
     return np.sort(np.where(np.isfinite(worst), worst, np.inf))
 
@@ -1519,7 +1580,7 @@ def _csv_text(header: Sequence[str], rows: Sequence[Sequence]) -> str:
 
 def _trial_header(F: int) -> list[str]:
     return (["trial", "worst_pv_waves"] + [f"pv_f{i}" for i in range(F)]
-            + ["sag_rms_um", "slope_urad", "lost_rays", "exact_retrace"])
+            + ["sag_rms_um", "slope_urad", "lost_rays", "exact_retrace"] + [f"worst_pv_{r}" for r in REFERENCES])
 
 
 def _trial_rows(trials: dict, F: int, n: int) -> list[list]:
@@ -1529,12 +1590,12 @@ def _trial_rows(trials: dict, F: int, n: int) -> list[list]:
         pv = r["pv"]
         worst = float(np.max(pv)) if np.all(np.isfinite(pv)) else math.nan
         rows.append([t, worst, *[float(v) for v in pv], float(r["sag_rms_um"]), float(r["slope_urad"]),
-                     int(r["lost"]), int(r["exact"])])
+                     int(r["lost"]), int(r["exact"]), *[float(r["worst_by"][name]) for name in REFERENCES]])
     return rows
 
 
 def _read_trials(path: Path, F: int) -> dict:
-    """Trials of a CSV written by this module: {trial: {pv, sag_rms_um, slope_urad, lost, exact}}."""
+    """Trials of a CSV written by this module: {trial: {pv, sag_rms_um, slope_urad, lost, exact, worst_by}}."""
     out = {}
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
@@ -1608,7 +1669,8 @@ def _envelope_band(runner: _Runner, ctx: RayContext, entry: dict, trials: int, s
         for i in range(BLOCK):
             t = r["block"] * BLOCK + i
             done[t] = {"pv": r["pv"][i], "sag_rms_um": r["sag_rms_um"][i], "slope_urad": r["slope_urad"][i],
-                       "lost": r["lost"][i], "exact": bool(r["exact"][i])}
+                       "lost": r["lost"][i], "exact": bool(r["exact"][i]),
+                       "worst_by": {name: r["worst_by"][name][i] for name in REFERENCES}}
         stats["model_sag_error"] = max(stats["model_sag_error"], float(np.max(r["model_sag_error"])))
         stats["model_slope_error"] = max(stats["model_slope_error"], float(np.max(r["model_slope_error"])))
         _progress(progress, label, sum(1 for t in done if t < trials), trials)
@@ -1624,7 +1686,7 @@ def _envelope_band(runner: _Runner, ctx: RayContext, entry: dict, trials: int, s
                                                       "complete": complete}, sort_keys=False))
 
     try:
-        runner.run(spec, todo, {"seed": seed, "steps": steps}, on_result)
+        runner.run(spec, todo, {"seed": seed, "steps": steps, "reference": config_base["reference"]}, on_result)
     except KeyboardInterrupt:
         save(False)
         raise MonteCarloInterrupted(f"{label}: {sum(1 for t in done if t < trials)} of {trials} trials finished "
@@ -1632,7 +1694,7 @@ def _envelope_band(runner: _Runner, ctx: RayContext, entry: dict, trials: int, s
     seconds = time.perf_counter() - t_start
     save(True)
     PV = np.stack([done[t]["pv"] for t in range(trials)])
-    worst = np.where(np.all(np.isfinite(PV), axis=1), np.max(np.where(np.isfinite(PV), PV, -np.inf), axis=1), np.nan)
+    worst = _worst(PV)
     sag = np.array([done[t]["sag_rms_um"] for t in range(trials)])
     slope = np.array([done[t]["slope_urad"] for t in range(trials)])
     lost = np.array([done[t]["lost"] for t in range(trials)])
@@ -1651,7 +1713,10 @@ def _envelope_band(runner: _Runner, ctx: RayContext, entry: dict, trials: int, s
         "yield_trials": k_w / trials, "yield_trials_interval": list(wilson_interval(k_w, trials)),
         "yield_pairs": k_p / n_p, "yield_pairs_interval": list(wilson_interval(k_p, n_p)),
         "passing_trials": k_w, "passing_pairs": k_p, "pairs": n_p,
+        "reference": config_base["reference"],
         "worst_pv_waves": _quantiles(worst), "pair_pv_waves": _quantiles(PV.ravel()),
+        "by_reference": _by_reference({name: np.array([done[t]["worst_by"][name] for t in range(trials)])
+                                       for name in REFERENCES}, threshold),
         "trials_with_lost_rays": int(np.sum(lost > 0)),
         "distinct_trials": distinct,
         "sag_rms_um": _quantiles(sag), "slope_urad": _quantiles(slope),
@@ -1672,6 +1737,16 @@ def _envelope_band(runner: _Runner, ctx: RayContext, entry: dict, trials: int, s
         "status": "complete",
     }
     return d, {"worst": worst, "pv": PV}
+
+
+def _by_reference(worst_by: dict, threshold: float) -> dict:
+    """Trial yield and worst-field PV quantiles under every PV reference."""
+    out = {}
+    for name, w in worst_by.items():
+        k = int(np.sum(np.isfinite(w) & (w <= threshold)))
+        out[name] = {"yield_trials": k / w.size, "yield_trials_interval": list(wilson_interval(k, w.size)),
+                     "worst_pv_waves": _quantiles(w)}
+    return out
 
 
 def _bracket_root(g, a: float, ga: float, b: float, gb: float, rtol: float, maxiter: int = 60):
@@ -1743,17 +1818,8 @@ def _traditional(runner: _Runner, ctx: RayContext, n: int, seed: int, threshold:
     def save_cache():
         if cache_path is None:
             return
-        buf = io.StringIO()
-        buf.write("sigma_mm," + ",".join(_trial_header(F)) + "\n")
-        for sig in sorted(evals):
-            e = evals[sig]
-            for t in range(n):
-                pv = e["pv"][t]
-                worst = float(np.max(pv)) if np.all(np.isfinite(pv)) else math.nan
-                buf.write(",".join([repr(sig), str(t), repr(worst)] + [repr(float(v)) for v in pv]
-                                   + [repr(float(e["sag"][t])), repr(float(e["slope"][t])), str(int(e["lost"][t])),
-                                      str(int(e["exact"][t]))]) + "\n")
-        atomic_write_text(cache_path, buf.getvalue())
+        rows = [[sig, *row] for sig in sorted(evals) for row in _trial_rows(_unstack_trials(evals[sig], n), F, n)]
+        atomic_write_text(cache_path, _csv_text(["sigma_mm", *_trial_header(F)], rows))
         atomic_write_text(state_path, yaml.safe_dump({"config_hash": chash, "config": config,
                                                       "evaluations": len(evals)}, sort_keys=False))
 
@@ -1770,23 +1836,25 @@ def _traditional(runner: _Runner, ctx: RayContext, n: int, seed: int, threshold:
 
         _progress(progress, label, 0, n)
         try:
-            runner.run(spec, list(range(n_blocks)), {"seed": seed, "sigma_mm": sig}, on_result)
+            runner.run(spec, list(range(n_blocks)), {"seed": seed, "sigma_mm": sig, "reference": config_base["reference"]},
+                       on_result)
         except KeyboardInterrupt:
             save_cache()
             raise MonteCarloInterrupted(f"traditional tolerance: {len(evals)} σ evaluations finished and written; "
                                         "continue with --resume") from None
         cat = lambda name: np.concatenate([got[bl][name] for bl in range(n_blocks)])[:n]  # noqa: E731
         evals[sig] = {"pv": cat("pv"), "sag": cat("sag_rms_um"), "slope": cat("slope_urad"), "lost": cat("lost"),
-                      "exact": cat("exact")}
+                      "exact": cat("exact"),
+                      "worst_by": {name: np.concatenate([got[bl]["worst_by"][name] for bl in range(n_blocks)])[:n]
+                                   for name in REFERENCES}}
         counter["computed"] += 1
         save_cache()
         return evals[sig]
 
     def worst_of(e: dict) -> np.ndarray:
-        PV = e["pv"]
-        return np.where(np.all(np.isfinite(PV), axis=1), np.max(np.where(np.isfinite(PV), PV, -np.inf), axis=1), np.nan)
+        return _worst(e["pv"])
 
-    nominal_worst = float(np.max(ctx.nominal_pv))
+    nominal_worst = float(np.max(nominal_pv(ctx)[config_base["reference"]]))
 
     def order_stat(sig: float, rank: int) -> float:
         if sig == 0.0:
@@ -1831,9 +1899,8 @@ def _traditional(runner: _Runner, ctx: RayContext, n: int, seed: int, threshold:
     k_pass = int(np.sum(np.isfinite(fworst) & (fworst <= threshold)))
     seconds = time.perf_counter() - t_start
     if run is not None:
-        trials = {t: {"pv": final["pv"][t], "sag_rms_um": final["sag"][t], "slope_urad": final["slope"][t],
-                      "lost": final["lost"][t], "exact": bool(final["exact"][t])} for t in range(n)}
-        atomic_write_text(mc_dir / "traditional_trials.csv", _csv_text(_trial_header(F), _trial_rows(trials, F, n)))
+        atomic_write_text(mc_dir / "traditional_trials.csv",
+                          _csv_text(_trial_header(F), _trial_rows(_unstack_trials(final, n), F, n)))
     evaluations = []
     for sig in sorted(evals):
         w = worst_of(evals[sig])
@@ -1856,7 +1923,9 @@ def _traditional(runner: _Runner, ctx: RayContext, n: int, seed: int, threshold:
         "root_rtol": SIGMA_RTOL,
         "method": "bracketed root (Illinois regula falsi, bisection-safe) of the ceil(0.9 n)-th smallest worst-field "
                   "PV = W_exp over common random shapes; sigma_90 is the bracket's passing end",
+        "reference": config_base["reference"],
         "worst_pv_waves_at_sigma_90": _quantiles(fworst),
+        "by_reference_at_sigma_90": _by_reference(final["worst_by"], threshold),
         "evaluations": evaluations, "computed_evaluations": counter["computed"], "seconds": seconds,
         "csv": "montecarlo/traditional_trials.csv" if run is not None else None,
     }
@@ -1865,24 +1934,34 @@ def _traditional(runner: _Runner, ctx: RayContext, n: int, seed: int, threshold:
 
 def _read_trials_line(parts: list[str], F: int):
     """(trial, record) from the fields of a trial CSV row (without any leading column)."""
-    if len(parts) != F + 6:
+    nr = len(REFERENCES)
+    if len(parts) != F + 6 + nr:
         return None
     t = int(parts[0])
     pv = np.array([float(v) for v in parts[2:2 + F]])
     return t, {"pv": pv, "sag_rms_um": float(parts[2 + F]), "slope_urad": float(parts[3 + F]),
-               "lost": int(parts[4 + F]), "exact": bool(int(parts[5 + F]))}
+               "lost": int(parts[4 + F]), "exact": bool(int(parts[5 + F])),
+               "worst_by": {name: float(v) for name, v in zip(REFERENCES, parts[6 + F:])}}
 
 
 def _stack_trials(tr: dict, n: int) -> dict:
     return {"pv": np.stack([tr[t]["pv"] for t in range(n)]), "sag": np.array([tr[t]["sag_rms_um"] for t in range(n)]),
             "slope": np.array([tr[t]["slope_urad"] for t in range(n)]), "lost": np.array([tr[t]["lost"] for t in range(n)]),
-            "exact": np.array([tr[t]["exact"] for t in range(n)])}
+            "exact": np.array([tr[t]["exact"] for t in range(n)]),
+            "worst_by": {name: np.array([tr[t]["worst_by"][name] for t in range(n)]) for name in REFERENCES}}
+
+
+def _unstack_trials(e: dict, n: int) -> dict:
+    """The inverse of :func:`_stack_trials` (per-trial records for the CSV writers)."""
+    return {t: {"pv": e["pv"][t], "sag_rms_um": e["sag"][t], "slope_urad": e["slope"][t], "lost": e["lost"][t],
+                "exact": bool(e["exact"][t]), "worst_by": {name: e["worst_by"][name][t] for name in REFERENCES}}
+            for t in range(n)}
 
 
 def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, seed: int = 0,
                jobs: int | None = None, scheduler: str | None = None, traditional: bool = False,
                traditional_trials: int | None = None, threshold: float | None = None, resume: bool = False,
-               walk_steps: int = WALK_STEPS, figures: bool = True,
+               walk_steps: int = WALK_STEPS, reference: str = REFERENCES[0], figures: bool = True,
                progress: Callable[[str, int, int], None] | None = None) -> MonteCarloResult:
     """Envelope Monte Carlo of a run directory's bands, and optionally the traditional tolerance.
 
@@ -1911,6 +1990,9 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         Reuse finished trials of an interrupted run with the same inputs.
     walk_steps : int
         Hit-and-run moves per envelope trial.
+    reference : {"fixed", "centroid", "chief"}
+        The PV that decides pass/fail (module docstring, "PV per field"). ``"fixed"`` (default)
+        is the PV the analysis constrained; the yields under all three are reported anyway.
     figures : bool
         Write figures with surfvar.plots (if it provides pv_histograms / pv_compare).
     progress : callable, optional
@@ -1939,6 +2021,8 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         raise InputError(f"walk_steps must be >= 0, got {walk_steps}")
     if jobs is not None and int(jobs) < 1:
         raise InputError(f"--jobs must be >= 1, got {jobs}")
+    if reference not in REFERENCES:
+        raise InputError(f"--reference {reference!r}: choose one of {', '.join(REFERENCES)}")
     summary, system = load_run(run)
     inputs = summary["inputs"]
     W = float(inputs["threshold_waves"]) if threshold is None else float(threshold)
@@ -1952,7 +2036,8 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         raise InputError(f"the traditional tolerance needs at least 20 trials per σ, got {n_trad}")
     config_base = {"system_sha256": inputs["system_sha256"], "surface": ctx.k, "fields": inputs["fields"],
                    "pupil": inputs["pupil"], "wavelength_um": float(inputs["wavelength_um"]), "seed": int(seed),
-                   "block": BLOCK, "sampler": SAMPLER_VERSION, "ctx": ctx.key}
+                   "block": BLOCK, "sampler": SAMPLER_VERSION, "ctx": ctx.key, "reference": reference}
+    nom = nominal_pv(ctx)
     mc_path = run / "montecarlo.yaml"
     previous = _previous_doc(mc_path, inputs["system_sha256"], ctx.k)
     doc = {
@@ -1962,11 +2047,13 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         "threshold_waves": W,
         "analysis_threshold_waves": float(inputs["threshold_waves"]),
         "fields": ctx.F, "rays_per_field": ctx.R, "wavelength_um": ctx.wavelength_um,
-        "nominal_pv_waves": {"max": float(np.max(ctx.nominal_pv)), "mean": float(np.mean(ctx.nominal_pv))},
+        "nominal_pv_waves": {"max": float(np.max(nom[reference])), "mean": float(np.mean(nom[reference]))},
+        "nominal_pv_by_reference": {name: {"max": float(np.max(v)), "mean": float(np.mean(v))} for name, v in nom.items()},
         "settings": {"trials": trials, "seed": int(seed), "block_trials": BLOCK, "walk_steps": int(walk_steps),
-                     "jobs": None, "scheduler": scheduler},
-        "pv_definition": "per field: max - min OPL to a sphere centred on the trial's chief-ray image point "
-                         "with the nominal exit-pupil radius (waves); NaN (fail) if a ray is lost",
+                     "jobs": None, "scheduler": scheduler, "reference": reference},
+        "reference": reference,
+        "pv_definition": PV_DEFINITIONS[reference],
+        "pv_definitions": dict(PV_DEFINITIONS),
         "bands": [],
     }
     result = MonteCarloResult(doc, run_dir=run)
@@ -2007,7 +2094,8 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
             result.worst_pv["traditional"] = arr["worst"]
             result.pv["traditional"] = arr["pv"]
             annotate(doc["bands"], td)
-        elif "traditional" in previous and previous["traditional"].get("threshold_waves") == W:
+        elif "traditional" in previous and previous["traditional"].get("threshold_waves") == W \
+                and previous["traditional"].get("reference", "chief") == reference:
             annotate(doc["bands"], previous["traditional"])
     doc["seconds"] = time.perf_counter() - t_all
     if figures:
@@ -2050,11 +2138,13 @@ def _figures(run: Path, doc: dict, threshold: float) -> list[str]:
             b = bd["band"]
             out.append(str(plots.pv_histograms(csv, fig_dir / f"{csv.stem}.png", threshold,
                                                f"{name} surface {doc['surface']}: envelope Monte Carlo, band "
-                                               f"{b['lo']:g}:{b['hi']:g} {b['unit']}")))
+                                               f"{b['lo']:g}:{b['hi']:g} {b['unit'].replace('urad', 'µrad')} (PV to the "
+                                               f"{bd.get('reference', 'chief')} reference)")))
         if trad.is_file() and "traditional" in doc:
             out.append(str(plots.pv_histograms(trad, fig_dir / f"{trad.stem}.png", threshold,
                                                f"{name} surface {doc['surface']}: traditional irregularity at "
-                                               f"σ_90 = {doc['traditional']['sigma_90_um']:.4g} µm RMS")))
+                                               f"σ_90 = {doc['traditional']['sigma_90_um']:.4g} µm RMS (PV to the "
+                                               f"{doc['traditional'].get('reference', 'chief')} reference)")))
     if hasattr(plots, "pv_compare") and trad.is_file() and "traditional" in doc:
         for bd in doc["bands"]:
             csv = mc / f"{bd['key']}_trials.csv"
