@@ -59,6 +59,9 @@ def main(argv=None) -> int:
     ap.add_argument("--dask", action="store_true", help="also time a dask LocalCluster (jobs = max of --jobs)")
     ap.add_argument("--traditional", action="store_true", help="also time the traditional sigma_90 (300 trials)")
     ap.add_argument("--pupil", default="polar:21x21")
+    ap.add_argument("--scaling", type=int, nargs="*", default=[250, 500, 1000, 2000],
+                    help="trial counts for the linearity table (last band, jobs = max of --jobs; none: skip)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per trial count in the linearity table (median)")
     ap.add_argument("--keep", type=Path, default=None, help="keep the run directory here")
     args = ap.parse_args(argv)
 
@@ -141,6 +144,26 @@ def main(argv=None) -> int:
         print_table(["band", "executor", "wall (s)", "trials (s)", "trials/s", "M rays/s", "yield", "yield (chief)", "PV med",
                      "PV max", "exact", "model err (mm)", "same CSV", "load"], rows,
                     title=f"\nenvelope Monte Carlo, {args.trials} trials per band (goal: <= 60 s wall)")
+        if args.scaling:
+            # time against trial count: the trials alone (trace.seconds), median of --repeat runs,
+            # trial counts interleaved within each repeat so machine load hits them alike
+            b = bands[-1]
+            jobs = max(args.jobs)
+            secs = {n: [] for n in args.scaling}
+            for _ in range(max(1, args.repeat)):
+                for n in args.scaling:
+                    res = mc.montecarlo(run, bands=[b], trials=n, seed=1, jobs=jobs, figures=False)
+                    secs[n].append(res.summary["bands"][0]["trace"]["seconds"])
+            n0 = args.scaling[0]
+            t0 = float(np.median(secs[n0]))
+            srows = []
+            for n in args.scaling:
+                t = float(np.median(secs[n]))
+                srows.append([str(n), f"{t:.2f}", f"{1e3 * t / n:.2f}", f"{(t / t0) / (n / n0):.2f}",
+                              " ".join(f"{v:.2f}" for v in secs[n])])
+            print_table(["trials", "seconds (median)", "ms per trial", "time ratio / trial ratio", "runs (s)"], srows,
+                        title=f"\nlinearity: band {b}, jobs={jobs}, median of {max(1, args.repeat)} runs "
+                              f"(1.00 in the 4th column = time proportional to trials)")
         if args.traditional:
             t0 = time.perf_counter()
             res = mc.montecarlo(run, bands=[bands[1]], trials=16, seed=0, jobs=max(args.jobs), traditional=True,
