@@ -117,8 +117,11 @@ def register(app: typer.Typer) -> None:
                   f"{st.get('executor')}; nominal max PV {doc['nominal_pv_waves']['max']:.4f} λ")
         ref = doc.get("reference", "fixed")
         others = [r for r in ("fixed", "centroid", "chief") if r != ref]
-        con.print(f"pass/fail on the PV to the [bold]{ref}[/bold] reference ({doc.get('pv_definition')}); "
-                  f"yields to the {' and '.join(others)} references alongside")
+        short = {"fixed": "the nominal reference spheres, held fixed as in the analysis",
+                 "centroid": "each trial's chief-ray sphere less piston and tilt",
+                 "chief": "a sphere centred on each trial's chief-ray image point"}
+        con.print(f"pass/fail on the PV to the [bold]{ref}[/bold] reference ({short.get(ref, ref)}); "
+                  f"yields to the {' and '.join(others)} references alongside (--reference)")
         t = Table(show_header=True, header_style="bold")
         for col in ("band", "trials", f"yield ({ref})", "yield 95% CI", "pair yield", *[f"yield ({r})" for r in others],
                     "PV med (λ)", "PV p95 (λ)", "PV max (λ)", "var. RMS (µm)", "σ90 trad (µm)", "ratio", "exact", "time (s)"):
