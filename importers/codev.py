@@ -100,7 +100,8 @@ constructs are expressed through equivalent CODE V ones: coordinate breaks and o
 transforms become dummy planes with basic decentres, catalog-free dispersion formulas become a
 private catalog sampled at the system wavelengths, model glasses become fictitious codes. What
 CODE V cannot express (explicit frames, r^2 asphere terms, Zernike decentres or clipping,
-odd aspheres, sums, float-by-stop apertures) raises UnsupportedFeatureError.
+odd aspheres, sums, float-by-stop apertures, ray aiming off — OpticStudio's RAIM 0, which this
+reader cannot express because a CODE V file aims rays at the stop) raises UnsupportedFeatureError.
 """
 from __future__ import annotations
 
@@ -1643,6 +1644,14 @@ def write_seq(system: OpticalSystem, title: str | None = None) -> str:
     UnsupportedFeatureError
         The system uses something a CODE V sequence cannot express.
     """
+    if not system.ray_aiming:
+        # the reader aims every ray at the stop (CODE V's own behaviour), so writing this system
+        # would silently change where its rays go through the pupil
+        raise UnsupportedFeatureError(
+            "ray aiming is off (OpticStudio RAIM 0: rays fill the paraxial entrance pupil); a CODE V sequence "
+            "file aims rays at the stop, so the written system would trace differently. Write "
+            "system.with_changes(ray_aiming=True) if that is what you want (its traces will differ where the "
+            "pupil is aberrated), or keep the .zmx / surfvar YAML")
     lines: list[str] = []
     name = system.name if title is None else title
     lines.append('RDM N;LEN "surfvar"')

@@ -791,3 +791,20 @@ def test_save_seq(tmp_path):
     p = tmp_path / "rich.seq"
     codev.save_seq(a, p)
     assert codev.sniff(p) and codev.load(p).system == a
+
+
+def test_a_system_with_ray_aiming_off_is_refused_not_silently_aimed():
+    # OpticStudio's RAIM 0 fills the paraxial entrance pupil; the .seq reader aims at the stop, so
+    # writing such a system would change its traces without a word
+    import surfvar
+    from surfvar import samples
+
+    if "cooke-triplet" not in samples.names():
+        pytest.skip("the bundled cooke-triplet sample is not available")
+    a = surfvar.load("cooke-triplet")
+    off = a.with_changes(ray_aiming=False)
+    with pytest.raises(UnsupportedFeatureError, match="ray aiming is off"):
+        write_seq(off)
+    # switched on explicitly, it is written and read back as the aimed system
+    on = off.with_changes(ray_aiming=True)
+    assert read_seq_text(write_seq(on)).system == on.with_changes(notes="")     # .seq carries no notes
