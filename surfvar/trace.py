@@ -216,7 +216,7 @@ def _conic_hit(c: float, k: float, x, y, z, l, m, n):
     return cc
 
 
-def _intersect(shape, x, y, z, l, m, n, t):
+def _intersect(shape, x, y, z, l, m, n, t, select=None):
     """Newton intersection of rays with a sag surface, started from parameters ``t``.
 
     Newton's method on ``g(t) = z + t n - sag(x + t l, y + t m)`` for all rays of the block at once,
@@ -239,6 +239,11 @@ def _intersect(shape, x, y, z, l, m, n, t):
     t : ndarray, shape (N,)
         Starting parameters (mm); non-finite entries are rays that do not take part (misses or
         rays already lost). Updated in place.
+    select : callable, optional
+        ``select(positions)`` is called before the shape is evaluated whenever the working set
+        changed, with the block positions of the rays about to be evaluated (None: all N, in
+        order). A shape whose value depends on which ray asks (one error overlay per Monte Carlo
+        trial, surfvar.analysis.montecarlo.BatchedOverlay) is told that way.
 
     Returns
     -------
@@ -263,9 +268,13 @@ def _intersect(shape, x, y, z, l, m, n, t):
     pending = None                   # working rays still moving (None: all of them)
     n_pending = tw.size
     sx0 = sy0 = dt0 = None           # the previous step's gradient and step
+    told = False                     # select() knows the current working set
     for _ in range(NEWTON_MAXITER):
         if n_pending == 0:
             break
+        if select is not None and not told:
+            select(sel)
+            told = True
         xs = tw * l
         xs += x
         ys = tw * m
@@ -322,6 +331,7 @@ def _intersect(shape, x, y, z, l, m, n, t):
             x, y, z, l, m, n, tw = x[keep], y[keep], z[keep], l[keep], m[keep], n[keep], tw[keep]
             sx0, sy0, dt0 = sx0[keep], sy0[keep], dt0[keep]
             pending = None
+            told = False
     if zx is None:
         zx, zy = np.full(N, np.nan), np.full(N, np.nan)
     if n_pending == 0:               # no ray took part

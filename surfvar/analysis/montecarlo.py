@@ -167,9 +167,10 @@ faster on the two-mirror sample.
 
 Why the overlay is not simply handed to ``propagate``: the tracer's Newton loop evaluates the
 shape on subsets of the rays (it compacts its working set to the rays still moving), which a
-per-ray-coefficient overlay cannot map back to trials. :class:`BatchedOverlay` therefore carries the selection explicitly
-(``active_rows``) and is used inside ``SumShape(base, (overlay,))`` by this module's own Newton
-loop, a transcription of the tracer's.
+per-ray-coefficient overlay cannot map back to trials by itself. :class:`BatchedOverlay`
+therefore carries the selection explicitly (``active_rows``), and the exact path calls the
+tracer's own intersection (:func:`surfvar.trace._intersect`) with a ``select`` hook that sets it
+whenever the working set changes; the surfaces after k are then traced by ``propagate``.
 
 Outputs (:func:`montecarlo` with a run directory): ``montecarlo.yaml`` and, per band,
 ``montecarlo/<band key>_trials.csv`` (``trial, worst_pv_waves, pv_f0, ..., sag_rms_um,
@@ -819,51 +820,18 @@ class BatchedOverlay:
 
 
 def _intersect_rows(shape, overlay: BatchedOverlay, xb, yb, zb, l, m, n, t_start, rows):
-    """The tracer's Newton intersection (surfvar.trace._intersect), with the overlay told which
-    rows the iterated points belong to."""
-    from ..trace import NEWTON_MAXITER, NEWTON_TOL
+    """The tracer's Newton intersection (:func:`surfvar.trace._intersect`), with the overlay told
+    which rows (trials) the points it evaluates belong to. ``bad`` is always an array."""
+    from ..trace import _intersect
 
-    t = np.array(t_start, float)
-    idx = np.flatnonzero(np.isfinite(t))
-    zx = np.full(t.shape, np.nan)
-    zy = np.full(t.shape, np.nan)
-    ti = t[idx]
-    xi0, yi0, zi0, li, mi, ni = xb[idx], yb[idx], zb[idx], l[idx], m[idx], n[idx]
-    bad = np.zeros(t.shape, bool)
+    def select(positions):
+        overlay.active_rows = rows if positions is None else rows[positions]
+
     try:
-        for _ in range(NEWTON_MAXITER):
-            xs, ys = xi0 + ti * li, yi0 + ti * mi
-            overlay.active_rows = rows[idx]
-            s, sx, sy = shape.sag_gradient(xs, ys)
-            g = zi0 + ti * ni - s
-            dg = ni - sx * li - sy * mi
-            with np.errstate(divide="ignore", invalid="ignore"):
-                dt = g / dg
-            ti = ti - dt
-            done = ~(np.abs(dt) > NEWTON_TOL)
-            if done.all():
-                break
-            conv = np.flatnonzero(done)
-            if conv.size:
-                sel = idx[conv]
-                tc = ti[conv]
-                overlay.active_rows = rows[sel]
-                _, gx, gy = shape.sag_gradient(xi0[conv] + tc * li[conv], yi0[conv] + tc * mi[conv])
-                t[sel], zx[sel], zy[sel] = tc, gx, gy
-                keep = np.flatnonzero(~done)
-                idx, ti = idx[keep], ti[keep]
-                xi0, yi0, zi0, li, mi, ni = xi0[keep], yi0[keep], zi0[keep], li[keep], mi[keep], ni[keep]
-        else:
-            bad[idx] = True
-        if idx.size and not bad[idx].any():
-            overlay.active_rows = rows[idx]
-            _, gx, gy = shape.sag_gradient(xi0 + ti * li, yi0 + ti * mi)
-            t[idx], zx[idx], zy[idx] = ti, gx, gy
-        elif idx.size:
-            t[idx] = ti
+        t, zx, zy, bad = _intersect(shape, xb, yb, zb, l, m, n, np.array(t_start, float), select=select)
     finally:
         overlay.active_rows = None
-    return t, zx, zy, bad
+    return t, zx, zy, (np.zeros(t.shape, bool) if bad is None else bad)
 
 
 # ---------------------------------------------------------------------------------------------
