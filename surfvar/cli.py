@@ -243,6 +243,9 @@ def analyze_cmd(
                       _fmt(st["tightest_um"], ".4g") if side == "upper" else "",
                       _fmt(bd["seconds"], ".2f") if side == "upper" else "")
     con.print(t)
+    if any(bd["sides"][side].get("forward_max_pv_waves") is not None for bd in res.bands for side in ("upper", "lower")):
+        con.print("fwd max PV: each band surface on the analyzed surface, traced the normal way (its own exit pupil, PV to "
+                  "each field's chief ray); f1 is the residual to the fixed nominal reference spheres")
     con.print(f"results in {run}/ (summary.yaml, maps/, forward/, sweep.csv, figures/)")
 
 
