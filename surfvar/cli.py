@@ -226,7 +226,7 @@ def analyze_cmd(
               f"{inp['formulation']} / {inp['solver']}; nominal max PV {res.summary['nominal_pv_waves']['max']:.4f} λ")
     t = Table(show_header=True, header_style="bold")
     for col in ("band", "side", "f1 (λ)", "Slope Eq8 (µrad)", "Slope Eq6 (µrad)", "iters", "conv",
-                "fwd max PV (λ)", "var RMS (µm)", "loosest (µm)", "tightest (µm)", "time (s)"):
+                "fwd max PV (λ)", "var RMS (µm)", "loosest (µm)", "tightest (µm)", "env. worst PV (λ)", "time (s)"):
         t.add_column(col, justify="right")
     for bd in res.bands:
         b = bd["band"]
@@ -241,11 +241,15 @@ def analyze_cmd(
                       _fmt(st["variation_rms_um"], ".4g") if side == "upper" else "",
                       _fmt(st["loosest_um"], ".4g") if side == "upper" else "",
                       _fmt(st["tightest_um"], ".4g") if side == "upper" else "",
+                      _fmt(st.get("envelope_worst_pv_waves"), ".3f") if side == "upper" else "",
                       _fmt(bd["seconds"], ".2f") if side == "upper" else "")
     con.print(t)
     if any(bd["sides"][side].get("forward_max_pv_waves") is not None for bd in res.bands for side in ("upper", "lower")):
         con.print("fwd max PV: each band surface on the analyzed surface, traced the normal way (its own exit pupil, PV to "
                   "each field's chief ray); f1 is the residual to the fixed nominal reference spheres")
+    con.print("env. worst PV: the most a surface lying between upper and lower at every footprint point can reach (first "
+              "order, fixed reference spheres); above W_exp the envelope is a least-squares band, not a guarantee — "
+              "`surfvar montecarlo RUN_DIR` measures how often random surfaces inside it pass")
     con.print(f"results in {run}/ (summary.yaml, maps/, forward/, sweep.csv, figures/)")
 
 

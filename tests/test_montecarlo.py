@@ -530,10 +530,17 @@ def _two_mirror_run(tmp_path):
     return run
 
 
-def test_two_mirror_bands_hold_with_a_few_hundred_trials(tmp_path):
-    # the must-show of the paper's Fig. 16 at test size: 192 trials per band; the traditional
-    # tolerance with 60 trials per σ
+def test_two_mirror_paper_configuration_yields_at_least_90_percent(tmp_path):
+    # the must-show of the paper's Fig. 16 at test size, in the paper's Monte Carlo configuration
+    # (31 fields) with the default sampler (4 walk steps): 192 trials per band; the traditional
+    # tolerance with 60 trials per σ. Not a guarantee of the envelope (its first-order worst case
+    # exceeds W in every band; benchmarks/montecarlo_sampler.py shows the yield against the walk
+    # length and the grid)
     run = _two_mirror_run(tmp_path)
+    import yaml
+
+    summary = yaml.safe_load((run / "summary.yaml").read_text())
+    assert all(bd["stats"]["envelope_worst_pv_waves"] > 0.6 for bd in summary["bands"])
     res = mc.montecarlo(run, trials=192, seed=0, jobs=1, traditional=True, traditional_trials=60, figures=False)
     s90 = res.summary["traditional"]["sigma_90_um"]
     assert 0.01 < s90 < 0.05
@@ -565,3 +572,22 @@ def test_two_mirror_paper_bands(tmp_path):
     d = np.genfromtxt(run / "montecarlo" / "slope_6_8_trials.csv", delimiter=",", names=True)
     fails = d["worst_pv_chief"] > 0.6
     assert d["slope_urad"][fails].mean() > d["slope_urad"][~fails].mean()
+
+
+def test_the_envelope_bound_of_the_analysis_holds_for_the_trials(loaded):
+    # the analysis reports the first-order worst case PV of a surface inside the envelope; the
+    # Monte Carlo's own trace of the two band surfaces (another code path) gives the same bound,
+    # and no trial exceeds it by more than the second-order term
+    summary, _, setup, ctx, _ = loaded
+    from surfvar.analysis.tolerance import envelope_bound
+
+    for bd in summary["bands"]:
+        key = Band(bd["band"]["lo"], bd["band"]["hi"], bd["band"]["kind"]).key
+        model, _ = _model(loaded, key)
+        env = model.envelope
+        tr = mc.trace_trials(ctx, model, np.stack([env["U"], env["L"]]))
+        bound = envelope_bound(setup, tr.T_fixed[0], tr.T_fixed[1])
+        assert float(bound.max()) == pytest.approx(bd["stats"]["envelope_worst_pv_waves"], rel=1e-9)
+        A = np.vstack([mc.sample_envelope(model, 4, 3, b) for b in range(2)])
+        pv = mc.trace_trials(ctx, model, A).pv["fixed"]
+        assert np.all(pv <= bound[None, :] + 1e-3)

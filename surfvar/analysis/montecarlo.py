@@ -73,23 +73,42 @@ the CSV):
   point is charged for it as wavefront tilt. This is the like-for-like check of the envelope.
 * ``centroid``: the sphere of the nominal radius centred on the trial's own chief-ray image point,
   less the area-weighted least-squares piston and tilt over the pupil (the fit of
-  :func:`surfvar.wavefront.wavefront_stats`; OpticStudio's "referenced to centroid"): what an
-  interferometer reports after removing tilt.
+  :func:`surfvar.wavefront.wavefront_stats`, ``surfvar trace``'s "PV centroid"): what an
+  interferometer reports after removing tilt. (OpticStudio's "reference to centroid" removes the
+  tilt of the spot centroid instead, the area-mean wavefront gradient; the two differ for coma.)
 * ``chief``: the same re-centred sphere without the tilt fit (OpticStudio's wavefront-map default,
   :func:`surfvar.wavefront.trace` ``pv``). The pupil-centre ray must be at index 0 (every pupil
   grid with a centre puts it there; a grid without one is refused); a telecentric field keeps the
   plane normal to the trial's chief ray.
 
-Why ``fixed`` and not ``chief`` is the default: re-centring on one ray makes the PV depend on the
-error's local slope where that ray meets the surface. A slope δ there deflects the chief ray by
-2δ, moves its image point, and the re-centred sphere tilts the whole wavefront by that amount —
-a tilt the field's other rays do not share, so it is not removed, it is added. On the bundled
-two-mirror sample (M2, W_exp 0.6 λ, 31 fields × 21×21 rays, 70 Zernike terms, seed 0) this is
-what decides the steep band: band 6–8 µrad yields 96 % (fixed) and 96 % (centroid) but 86 %
-(chief) over 400 trials, and the excess PV chief − centroid correlates with the error's slope at
-the chief-ray hit (r = 0.72 over (trial, field) pairs). The same holds for the traditional
-irregularity: at the fixed-reference σ_90 only ~12 % of the trials pass to the chief reference.
-For the gentle bands (0–0.5, 1–1.5 µrad) the three agree (all 100 %).
+Why ``fixed`` and not ``chief`` is the default: re-centring on one ray removes the wavefront's
+*local* tilt at the pupil centre (set by the error's slope where the chief ray meets the surface,
+which deflects that ray alone) instead of its average tilt; the difference is a tilt the PV then
+carries. Errors with slope at the chief-ray hit — steep bands, and odd orders such as coma even
+when smooth — are charged for it. On the bundled two-mirror sample (M2, W_exp 0.6 λ, 31 fields ×
+21×21 rays, 70 Zernike terms, seed 0, 2000 trials) band 6–8 µrad yields 96.2 % (fixed), 95.7 %
+(centroid) and 85.0 % (chief), and the excess PV chief − centroid correlates with the error's
+slope at the chief-ray hit (r = 0.72 over (trial, field) pairs). For the traditional
+irregularity (Z5..Z37, mostly even and odd orders of mid frequency) σ_90 is 0.021 µm (fixed),
+0.023 µm (centroid) and 0.0074 µm (chief). For the gentle bands (0–0.5, 1–1.5 µrad) all three
+yields are 100 %.
+
+What the yield measures
+-----------------------
+The band surfaces are least-squares fits to their targets (paper Eqs. 3–5), so a surface inside
+their envelope is *not* bound to meet W_exp: to first order it can reach the envelope's worst case
+``stats.envelope_worst_pv_waves`` of the analysis (:func:`surfvar.analysis.tolerance.envelope_bound`;
+0.84–1.0 λ per band on the two-mirror sample for W_exp = 0.6 λ), by following the upper surface
+at some rays and the lower one at others. The slope band limits how far a surface can swing that
+way, and the sampler how far its trials do: the yield is a property of the envelope *and* the
+trial distribution. Measured on two-mirror band 6–8 µrad (benchmarks/montecarlo_sampler.py, fixed
+reference, 320 trials, seed 0): with the paper's 31 fields × polar 21×21, 100 / 99.1 / 96.2 /
+84.4 % for 0 / 1 / 4 / 16 walk steps; with the default grid:5x7 (its corner fields, nominal PV
+0.506 λ, included) × polar 45×45, 100 / 85.9 / 62.5 / 40.3 %. The gentle bands stay at 100 %
+(their slope limit leaves no room to swing). The default of 4 steps is a choice, not a
+consequence of the method; more steps approach a uniform draw from the envelope ∩ slope band.
+(Solving the band's surfaces at its upper slope bound instead, 8 µrad, does not help: their
+envelope's worst case is 1.40 λ and almost no trial passes.)
 
 The traditional tolerance
 -------------------------

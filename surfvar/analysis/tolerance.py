@@ -28,9 +28,9 @@ from .. import __version__
 from ..errors import AnalysisError, InputError
 from ..native import atomic_write_text
 from .bands import Band, make_error_surface, parse_band
-from .engine import FORMULATIONS, Setup, SideResult, prepare, solve_side
+from .engine import FORMULATIONS, Setup, SideResult, evaluate, prepare, solve_side
 
-__all__ = ["analyze", "BandResult", "AnalysisResult", "footprint_grid", "grid_slope_rms"]
+__all__ = ["analyze", "BandResult", "AnalysisResult", "footprint_grid", "grid_slope_rms", "envelope_bound"]
 
 MAP_N = 101
 
@@ -132,6 +132,22 @@ def _variation_stats(X, Y, mask, up, lo) -> dict:
         "lower_rms_um": float(np.sqrt(np.mean((lo[mask] * 1e3) ** 2))),
         "grid_points": int(mask.sum()),
     }
+
+
+def envelope_bound(setup: Setup, T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
+    """Worst-case PV (waves) per field of a surface inside the envelope of two band surfaces.
+
+    ``T_a``, ``T_b`` (N,): the real-ray OPLs (mm) to the fixed reference spheres of the system
+    carrying each band surface. To first order in the sag change (Fermat: δT = δz · g at the
+    ray's hit, g of one sign per ray), a surface whose sag lies between the two at every
+    footprint point gives every ray an OPL between ``T_a`` and ``T_b``; its field PV is then at
+    most ``max_j max(T_a, T_b) − min_j min(T_a, T_b)``, which this returns, shape (F,). The bound
+    is reached by a surface that follows one band surface at some rays and the other at the
+    rest; the slope band may forbid that (so it is a bound, not the maximum over the band).
+    """
+    Ta = np.asarray(T_a, float).reshape(setup.F, setup.R)
+    Tb = np.asarray(T_b, float).reshape(setup.F, setup.R)
+    return (np.maximum(Ta, Tb).max(axis=1) - np.minimum(Ta, Tb).min(axis=1)) / setup.wavelength_mm
 
 
 def _forward_check(setup: Setup, errs: dict) -> list:
@@ -255,12 +271,18 @@ def analyze(system, surface, threshold: float, bands: Sequence[str | Band], band
                                      max_outer=max_outer, progress=cb, cache=cache)
         e_up = err0.with_coefficients(sides["upper"].alpha)
         e_lo = err0.with_coefficients(sides["lower"].alpha)
+        T_sides = [r.evaluation.T if r.evaluation is not None else evaluate(setup, e).T
+                   for r, e in ((sides["upper"], e_up), (sides["lower"], e_lo))]
+        bound = envelope_bound(setup, *T_sides)
         Zu, Zl = e_up.sag(X, Y), e_lo.sag(X, Y)
         swapped = bool(np.mean((Zu - Zl)[mask]) < 0)
         if swapped:
             sides = {"upper": sides["lower"], "lower": sides["upper"]}
             e_up, e_lo, Zu, Zl = e_lo, e_up, Zl, Zu
         stats = _variation_stats(X, Y, mask, Zu, Zl)
+        # what the envelope promises: a surface inside it may reach this PV (first order)
+        stats["envelope_worst_pv_waves"] = float(bound.max())
+        stats["envelope_worst_pv_mean_waves"] = float(bound.mean())
         side_d = {"upper": _side_dict(sides["upper"], e_up, setup, X, Y, mask),
                   "lower": _side_dict(sides["lower"], e_lo, setup, X, Y, mask)}
         side_d["upper"]["target"] = "T0_chief + λW/2" if swapped else "T0_chief - λW/2"
