@@ -110,7 +110,7 @@ def register(app: typer.Typer) -> None:
 
         import shutil
 
-        con = Console(highlight=False, soft_wrap=False, width=max(150, shutil.get_terminal_size((150, 40)).columns))
+        con = Console(highlight=False, soft_wrap=False, width=max(190, shutil.get_terminal_size((190, 40)).columns))
         st = doc["settings"]
         con.print(f"[bold]{doc.get('system')}[/bold] surface {doc['surface']}: W_exp {doc['threshold_waves']:g} λ PV, "
                   f"{doc['fields']} fields × {doc['rays_per_field']} rays, {st['trials']} trials per band, seed {st['seed']}, "
@@ -123,7 +123,7 @@ def register(app: typer.Typer) -> None:
         con.print(f"pass/fail on the PV to the [bold]{ref}[/bold] reference ({short.get(ref, ref)}); "
                   f"yields to the {' and '.join(others)} references alongside (--reference)")
         t = Table(show_header=True, header_style="bold")
-        for col in ("band", "trials", f"yield ({ref})", "yield 95% CI", "pair yield", *[f"yield ({r})" for r in others],
+        for col in ("band", "trials", f"yield ({ref})", "95% CI", "pair yield", *[f"yield ({r})" for r in others],
                     "PV med (λ)", "PV p95 (λ)", "PV max (λ)", "var. RMS (µm)", "σ90 trad (µm)", "ratio", "exact", "time (s)"):
             t.add_column(col, justify="right")
         trad = doc.get("traditional")
@@ -144,6 +144,15 @@ def register(app: typer.Typer) -> None:
         if earlier:
             con.print("montecarlo.yaml also keeps earlier results for band(s) "
                       + ", ".join(f"{bd['band']['lo']:g}:{bd['band']['hi']:g}" for bd in earlier))
+        loose = [bd for bd in doc["bands"] if not bd.get("earlier") and bd.get("envelope_worst_pv_waves") is not None
+                 and bd["envelope_worst_pv_waves"] > doc["threshold_waves"]]
+        if loose:
+            con.print("note: a surface inside the envelope can reach PV "
+                      + ", ".join(f"{bd['envelope_worst_pv_waves']:.3g} λ (band {bd['band']['lo']:g}:{bd['band']['hi']:g})"
+                                  for bd in loose)
+                      + f" > W_exp {doc['threshold_waves']:g} λ (first order, fixed spheres): the least-squares envelope is "
+                        "not a guarantee, and these yields depend on the trial distribution (--walk-steps) and the fields "
+                        "tested")
         for bd in doc["bands"]:
             if not bd.get("earlier") and bd.get("distinct_trials", 3) <= 2 < bd["trials"]:
                 b = bd["band"]

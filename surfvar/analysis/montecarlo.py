@@ -1708,6 +1708,9 @@ def _envelope_band(runner: _Runner, ctx: RayContext, entry: dict, trials: int, s
         "distinct_trials": distinct,
         "sag_rms_um": _quantiles(sag), "slope_urad": _quantiles(slope),
         "variation_rms_um": float(bsum.get("stats", {}).get("variation_rms_um", math.nan)),
+        # the analysis' first-order worst case for a surface inside the envelope (absent in runs
+        # written before it was reported)
+        "envelope_worst_pv_waves": bsum.get("stats", {}).get("envelope_worst_pv_waves"),
         "sampler": {
             "method": SAMPLER_VERSION, "walk_steps": steps, "block_trials": BLOCK,
             "slope_band_urad": [env["band_slope_rad"][0] * 1e6, env["band_slope_rad"][1] * 1e6],
