@@ -89,8 +89,8 @@ when smooth — are charged for it. On the bundled two-mirror sample (M2, W_exp 
 21×21 rays, 70 Zernike terms, seed 0, 2000 trials) band 6–8 µrad yields 96.2 % (fixed), 95.7 %
 (centroid) and 85.0 % (chief), and the excess PV chief − centroid correlates with the error's
 slope at the chief-ray hit (r = 0.72 over (trial, field) pairs). For the traditional
-irregularity (Z5..Z37, mostly even and odd orders of mid frequency) σ_90 is 0.021 µm (fixed),
-0.023 µm (centroid) and 0.0074 µm (chief). For the gentle bands (0–0.5, 1–1.5 µrad) all three
+irregularity (Z5..Z37, 300 trials per σ) σ_90 is 0.0212 µm (fixed), 0.0234 µm (centroid) and
+0.0077 µm (chief). For the gentle bands (0–0.5, 1–1.5 µrad) all three
 yields are 100 %.
 
 What the yield measures
