@@ -307,6 +307,7 @@ def test_yields_and_outputs(run):
     # montecarlo.yaml keeps the band this run did not recompute, marked as earlier
     doc = yaml.safe_load((run / "montecarlo.yaml").read_text())
     assert [(bd["key"], bool(bd.get("earlier"))) for bd in doc["bands"]] == [("slope_0_2", False), ("slope_0_inf", True)]
+    assert doc["bands"][1]["reference"] == "fixed"          # each band says which PV decided it
     assert doc["bands"][1]["yield_trials"] == by["slope_0_inf"]["yield_trials"]
 
 
@@ -448,6 +449,12 @@ def test_traditional_sigma90_brackets_a_pass_share_of_ninety_percent(run, loaded
     worst = np.concatenate(worst)
     k = int(np.sum(worst <= THRESHOLD))
     assert binom.ppf(0.0005, worst.size, 0.9) <= k <= binom.ppf(0.9995, worst.size, 0.9)
+    # a later band-only run decided on another reference is not set beside this σ_90
+    other = mc.montecarlo(run, bands=["0:2"], trials=16, seed=0, jobs=1, reference="chief", figures=False)
+    assert "traditional_sigma_90_um" not in other.summary["bands"][0]
+    assert other.summary["traditional"]["earlier"] and other.summary["traditional"]["reference"] == "fixed"
+    same = mc.montecarlo(run, bands=["0:2"], trials=16, seed=0, jobs=1, figures=False)
+    assert same.summary["bands"][0]["traditional_sigma_90_um"] == s90
     # resume reuses every evaluated σ and finds the same σ_90 without tracing
     again = mc.montecarlo(run, bands=["0:2"], trials=16, seed=0, jobs=1, traditional=True, traditional_trials=120,
                           figures=False, resume=True)

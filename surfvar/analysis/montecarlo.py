@@ -2054,10 +2054,11 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         that this run did not recompute, marked ``earlier: true``."""
         out = dict(doc)
         now = {bd["key"] for bd in doc["bands"]} | {e["band"].key for e in entries}
-        out["bands"] = doc["bands"] + [dict(bd, earlier=True) for bd in previous.get("bands", [])
+        # an entry written before the reference was recorded was decided on the chief-ray PV
+        out["bands"] = doc["bands"] + [{"reference": "chief", **bd, "earlier": True} for bd in previous.get("bands", [])
                                        if bd.get("key") not in now]
         if "traditional" not in doc and "traditional" in previous:
-            out["traditional"] = dict(previous["traditional"], earlier=True)
+            out["traditional"] = {"reference": "chief", **previous["traditional"], "earlier": True}
         return out
 
     def annotate(bands: list, td: dict) -> None:
