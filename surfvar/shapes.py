@@ -515,18 +515,10 @@ class Sphere(Conic):
 
 
 @dataclass(frozen=True)
-class EvenAsphere(Shape):
-    """Zemax EVENASPH: ``z = zc(r) + sum_i alpha_i r^(2i)``, i = 1.. (first coefficient on r^2).
+class _RadialAsphere(Shape):
+    """What the even and odd aspheres share: a base conic plus a power series in r whose
+    coefficients are ``coefficients`` (trailing zeros dropped from evaluation)."""
 
-    Attributes
-    ----------
-    curvature, conic : float
-        Base conic (1/mm, -).
-    coefficients : tuple of float
-        alpha_1, alpha_2, ... in mm^(1-2i).
-    """
-
-    kind: ClassVar[str] = "even_asphere"
     _FIELDS: ClassVar[tuple] = (("curvature", "float", _REQUIRED), ("conic", "float", 0.0),
                                 ("coefficients", "floats", ()))
     curvature: float
@@ -539,6 +531,25 @@ class EvenAsphere(Shape):
         _setf(self, "conic", _num(self.conic, "conic"))
         _setf(self, "coefficients", _nums(self.coefficients, "coefficients"))
         _setf(self, "_n", _last_nonzero(self.coefficients))
+
+    @property
+    def is_base_conic_exact(self) -> bool:
+        return self._n == 0
+
+
+@dataclass(frozen=True)
+class EvenAsphere(_RadialAsphere):
+    """Zemax EVENASPH: ``z = zc(r) + sum_i alpha_i r^(2i)``, i = 1.. (first coefficient on r^2).
+
+    Attributes
+    ----------
+    curvature, conic : float
+        Base conic (1/mm, -).
+    coefficients : tuple of float
+        alpha_1, alpha_2, ... in mm^(1-2i).
+    """
+
+    kind: ClassVar[str] = "even_asphere"
 
     def _eval(self, x, y, grad):
         s = x * x
@@ -554,13 +565,9 @@ class EvenAsphere(Shape):
                 zy += dp
         return z, zx, zy
 
-    @property
-    def is_base_conic_exact(self) -> bool:
-        return self._n == 0
-
 
 @dataclass(frozen=True)
-class OddAsphere(Shape):
+class OddAsphere(_RadialAsphere):
     """Zemax ODDASPHE: ``z = zc(r) + sum_i beta_i r^i``, i = 1...
 
     The ``beta_1 r`` term is a cone: its gradient ``beta_1 (x, y)/r`` is undefined at r = 0,
@@ -568,18 +575,6 @@ class OddAsphere(Shape):
     """
 
     kind: ClassVar[str] = "odd_asphere"
-    _FIELDS: ClassVar[tuple] = (("curvature", "float", _REQUIRED), ("conic", "float", 0.0),
-                                ("coefficients", "floats", ()))
-    curvature: float
-    conic: float = 0.0
-    coefficients: tuple[float, ...] = ()
-    _n: int = field(default=0, init=False, repr=False, compare=False)
-
-    def __post_init__(self):
-        _setf(self, "curvature", _num(self.curvature, "curvature"))
-        _setf(self, "conic", _num(self.conic, "conic"))
-        _setf(self, "coefficients", _nums(self.coefficients, "coefficients"))
-        _setf(self, "_n", _last_nonzero(self.coefficients))
 
     def _eval(self, x, y, grad):
         s = x * x
@@ -611,10 +606,6 @@ class OddAsphere(Shape):
             ratio *= y
             zy += ratio
         return z, zx, zy
-
-    @property
-    def is_base_conic_exact(self) -> bool:
-        return self._n == 0
 
 
 # ----------------------------------------------------------------------------------------------
