@@ -32,7 +32,7 @@ import numpy as np
 
 from surfvar.native import atomic_write_text
 from surfvar.errors import InputError
-from surfvar.importing import Ignored, Imported, Importer, read_text
+from surfvar.importing import Ignored, Imported, Importer, read_lines
 
 __all__ = ["COLUMNS", "MAGIC", "write_raytable", "read_raytable", "sniff", "load", "IMPORTER"]
 
@@ -173,14 +173,8 @@ def read_raytable(path: Path | str):
     from surfvar.model import RayTable
 
     p = Path(path)
-    text, _ = read_text(p)
-    lines = text.lstrip("\ufeff").replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    lines, _, k = read_lines(p, "a surfvar raytable")
     wf = str(p)
-    k = 0
-    while k < len(lines) and not lines[k].strip():
-        k += 1
-    if k == len(lines):
-        raise InputError(f"{wf}: empty file, expected a surfvar raytable")
     keys, unknown = _parse_header(lines[k].strip(), f"{wf}:{k + 1}")
     ignored = [Ignored(k + 1, u, "unknown raytable header key") for u in unknown]
     comments: list[str] = []

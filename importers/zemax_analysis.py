@@ -83,7 +83,7 @@ from pathlib import Path
 import numpy as np
 
 from surfvar.errors import InputError
-from surfvar.importing import read_text
+from surfvar.importing import read_lines
 
 __all__ = [
     "WavefrontMapListing", "ZernikeListing", "read_wavefront_map", "read_zernike_listing",
@@ -141,12 +141,6 @@ def parse_number(token: str, where: str, *, dash_is_nan: bool = False) -> float:
 
 def _numbers_in(text: str, where: str) -> list[float]:
     return [parse_number(m.group(0), where) for m in _NUMBER_IN_TEXT.finditer(text)]
-
-
-def _lines(path: Path) -> tuple[list[str], str]:
-    text, enc = read_text(path)
-    text = text.lstrip("\ufeff")
-    return text.replace("\r\n", "\n").replace("\r", "\n").split("\n"), enc
 
 
 def _key_value(line: str) -> tuple[str, str] | None:
@@ -332,11 +326,8 @@ def read_wavefront_map(path: Path | str) -> WavefrontMapListing:
         or holding a non-number (message ``file:line: ...``).
     """
     p = Path(path)
-    lines, enc = _lines(p)
+    lines, enc, first = read_lines(p, "an OpticStudio wavefront map listing")
     wf = str(p)
-    first = next((k for k, s in enumerate(lines) if s.strip()), None)
-    if first is None:
-        raise InputError(f"{wf}: empty file, expected an OpticStudio wavefront map listing")
     if "wavefront map" not in lines[first].lower():
         raise InputError(f"{wf}:{first + 1}: expected 'Listing of Wavefront Map Data', got "
                          f"{lines[first].strip()[:60]!r}")
@@ -550,11 +541,8 @@ def read_zernike_listing(path: Path | str) -> ZernikeListing:
         (message ``file:line: ...``).
     """
     p = Path(path)
-    lines, enc = _lines(p)
+    lines, enc, first = read_lines(p, "an OpticStudio Zernike coefficient listing")
     wf = str(p)
-    first = next((k for k, s in enumerate(lines) if s.strip()), None)
-    if first is None:
-        raise InputError(f"{wf}: empty file, expected an OpticStudio Zernike coefficient listing")
     title_line = lines[first].strip().lower()
     if "zernike" not in title_line or "coefficient" not in title_line:
         raise InputError(f"{wf}:{first + 1}: expected 'Listing of Zernike ... Coefficient Data', got "

@@ -85,7 +85,7 @@ from typing import Sequence
 import numpy as np
 
 from surfvar.errors import InputError, UnsupportedFeatureError
-from surfvar.importing import Ignored, Imported, Importer, read_text
+from surfvar.importing import Ignored, Imported, Importer, read_lines
 
 from .zemax_analysis import length_factor, parse_number
 
@@ -333,12 +333,8 @@ def _parse_table(lines: list[str], start: int, wf: str, paraxial: bool):
 
 
 def _parse_file(path: Path) -> _FileResult:
-    text, enc = read_text(path)
+    lines, enc, first = read_lines(path, "an OpticStudio 'Ray Trace Data' export")
     wf = str(path)
-    lines = text.lstrip("\ufeff").replace("\r\n", "\n").replace("\r", "\n").split("\n")
-    first = next((k for k, s in enumerate(lines) if s.strip()), None)
-    if first is None:
-        raise InputError(f"{wf}: empty file, expected an OpticStudio 'Ray Trace Data' export")
     if lines[first].strip().lower() != "ray trace data":
         raise InputError(f"{wf}:{first + 1}: expected the title 'Ray Trace Data', got "
                          f"{lines[first].strip()[:60]!r}")

@@ -87,6 +87,23 @@ def read_text(path: Path | str) -> tuple[str, str]:
         raise InputError(f"{p}: not valid {enc} text (byte {exc.start})") from None
 
 
+def read_lines(path: Path | str, expected: str) -> tuple[list[str], str, int]:
+    """The lines of a text export (:func:`read_text`, BOM dropped, any newline convention), its
+    encoding, and the index of its first non-blank line.
+
+    Raises
+    ------
+    InputError
+        ``"<path>: empty file, expected <expected>"`` when no line holds anything.
+    """
+    text, enc = read_text(path)
+    lines = text.lstrip("\ufeff").replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    first = next((k for k, line in enumerate(lines) if line.strip()), None)
+    if first is None:
+        raise InputError(f"{path}: empty file, expected {expected}")
+    return lines, enc, first
+
+
 def head_text(path: Path | str, size: int = 4096) -> str | None:
     """The first ``size`` bytes of a file decoded as UTF-8 (for importers' ``sniff``), or None
     when the file cannot be read or is not UTF-8 there (a multi-byte character cut at the end
