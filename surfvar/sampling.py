@@ -54,6 +54,17 @@ FIELD_FORMS = ("'system' (the system's own fields), 'grid:NXxNY' (full rectangul
 # pupil grids
 # --------------------------------------------------------------------------------------------
 
+def _freeze_arrays(obj, names: tuple[str, ...], what: str) -> None:
+    """Store the attributes ``names`` of a frozen dataclass as read-only 1-D float arrays of one
+    length."""
+    for name in names:
+        a = np.asarray(getattr(obj, name), dtype=float).reshape(-1)
+        a.setflags(write=False)
+        object.__setattr__(obj, name, a)
+    if len({getattr(obj, name).shape for name in names}) != 1:
+        raise InputError(f"{what}: {', '.join(names[:-1])} and {names[-1]} must have the same length")
+
+
 @dataclass(frozen=True, eq=False)
 class PupilGrid:
     """Sample points on the unit pupil disk.
@@ -77,12 +88,7 @@ class PupilGrid:
     spec: str
 
     def __post_init__(self):
-        for name in ("px", "py", "weights"):
-            a = np.asarray(getattr(self, name), dtype=float).reshape(-1)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
-        if not (self.px.shape == self.py.shape == self.weights.shape):
-            raise InputError("pupil grid: px, py and weights must have the same length")
+        _freeze_arrays(self, ("px", "py", "weights"), "pupil grid")
 
     def __len__(self) -> int:
         return int(self.px.size)
@@ -250,12 +256,7 @@ class FieldGrid:
     spec: str
 
     def __post_init__(self):
-        for name in ("x", "y", "weights"):
-            a = np.asarray(getattr(self, name), dtype=float).reshape(-1)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
-        if not (self.x.shape == self.y.shape == self.weights.shape):
-            raise InputError("field grid: x, y and weights must have the same length")
+        _freeze_arrays(self, ("x", "y", "weights"), "field grid")
         if self.kind not in ("angle", "object_height"):
             raise InputError(f"field grid kind must be 'angle' or 'object_height', got {self.kind!r}")
 
