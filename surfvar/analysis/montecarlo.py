@@ -1619,6 +1619,19 @@ def _progress(progress, label: str, done: int, total: int) -> None:
         progress(label, done, total)
 
 
+def _resumable(data_path: Path | None, state_path: Path | None, chash: str) -> bool:
+    """Whether an earlier run left ``data_path`` with a state file recording the same inputs."""
+    import yaml
+
+    if data_path is None or state_path is None or not data_path.is_file() or not state_path.is_file():
+        return False
+    try:
+        st = yaml.safe_load(state_path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return False
+    return isinstance(st, dict) and st.get("config_hash") == chash
+
+
 def _envelope_band(runner: _Runner, ctx: RayContext, entry: dict, trials: int, seed: int, steps: int,
                    threshold: float, run: Path | None, resume: bool, progress, config_base: dict) -> tuple[dict, dict]:
     import yaml
@@ -1637,13 +1650,8 @@ def _envelope_band(runner: _Runner, ctx: RayContext, entry: dict, trials: int, s
     csv_path = run / "montecarlo" / f"{b.key}_trials.csv" if run is not None else None
     state_path = run / "montecarlo" / f"{b.key}_state.yaml" if run is not None else None
     done: dict = {}
-    if resume and csv_path is not None and csv_path.is_file() and state_path.is_file():
-        try:
-            st = yaml.safe_load(state_path.read_text(encoding="utf-8"))
-        except yaml.YAMLError:
-            st = None
-        if isinstance(st, dict) and st.get("config_hash") == chash:
-            done = _read_trials(csv_path, ctx.F)
+    if resume and _resumable(csv_path, state_path, chash):
+        done = _read_trials(csv_path, ctx.F)
     n_blocks = -(-trials // BLOCK)
     todo = [bl for bl in range(n_blocks)
             if any(t not in done for t in range(bl * BLOCK, min((bl + 1) * BLOCK, trials)))]
@@ -1781,26 +1789,20 @@ def _traditional(runner: _Runner, ctx: RayContext, n: int, seed: int, threshold:
     F = ctx.F
     # σ (mm) -> {"pv": (n, F), "sag", "slope", "lost", "exact"}; the cache file keeps all of it
     evals: dict[float, dict] = {}
-    if resume and cache_path is not None and cache_path.is_file() and state_path.is_file():
-        try:
-            st = yaml.safe_load(state_path.read_text(encoding="utf-8"))
-        except yaml.YAMLError:
-            st = None
-        if isinstance(st, dict) and st.get("config_hash") == chash:
-            rows: dict[float, dict] = {}
-            for line in cache_path.read_text(encoding="utf-8").splitlines()[1:]:
-                parts = line.split(",")
-                try:
-                    sig = float(parts[0])
-                    r = _read_trials_line(parts[1:], F)
-                except (ValueError, IndexError):
-                    continue
-                if r is not None:
-                    rows.setdefault(sig, {})[r[0]] = r[1]
-            for sig, tr in rows.items():
-                if all(t in tr for t in range(n)):
-                    evals[sig] = _stack_trials(tr, n)
-    model = _model_for(ctx, spec)
+    if resume and _resumable(cache_path, state_path, chash):
+        rows: dict[float, dict] = {}
+        for line in cache_path.read_text(encoding="utf-8").splitlines()[1:]:
+            parts = line.split(",")
+            try:
+                sig = float(parts[0])
+                r = _read_trials_line(parts[1:], F)
+            except (ValueError, IndexError):
+                continue
+            if r is not None:
+                rows.setdefault(sig, {})[r[0]] = r[1]
+        for sig, tr in rows.items():
+            if all(t in tr for t in range(n)):
+                evals[sig] = _stack_trials(tr, n)
     n_blocks = -(-n // BLOCK)
     t_start = time.perf_counter()
     counter = {"computed": 0}
