@@ -1775,7 +1775,8 @@ def _bracket_root(g, a: float, ga: float, b: float, gb: float, rtol: float, maxi
 
 
 def _traditional(runner: _Runner, ctx: RayContext, n: int, seed: int, threshold: float, run: Path | None,
-                 resume: bool, progress, config_base: dict, terms=TRADITIONAL_TERMS) -> tuple[dict, dict]:
+                 resume: bool, progress, config_base: dict, nominal_worst: float,
+                 terms=TRADITIONAL_TERMS) -> tuple[dict, dict]:
     import yaml
 
     from ..native import atomic_write_text
@@ -1846,7 +1847,6 @@ def _traditional(runner: _Runner, ctx: RayContext, n: int, seed: int, threshold:
     def worst_of(e: dict) -> np.ndarray:
         return _worst(e["pv"])
 
-    nominal_worst = float(np.max(nominal_pv(ctx)[config_base["reference"]]))
 
     def order_stat(sig: float, rank: int) -> float:
         if sig == 0.0:
@@ -2082,7 +2082,8 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
             result.pv[bd["key"]] = arr["pv"]
             atomic_write_text(mc_path, yaml.safe_dump(merged(), sort_keys=False))
         if traditional:
-            td, arr = _traditional(runner, ctx, n_trad, int(seed), W, run, resume, progress, config_base)
+            td, arr = _traditional(runner, ctx, n_trad, int(seed), W, run, resume, progress, config_base,
+                                     float(np.max(nom[reference])))
             doc["traditional"] = td
             result.worst_pv["traditional"] = arr["worst"]
             result.pv["traditional"] = arr["pv"]
