@@ -551,7 +551,7 @@ def _default_wavelength(path: Path) -> tuple[float, str | None]:
     m = re.search(r"_(\d{3,4})$", path.stem)
     if m and 300 <= int(m.group(1)) <= 2500:
         return int(m.group(1)) / 1000.0, None
-    return 0.5, f"no wavelength in a batoid file: 0.5 µm assumed (pass wavelength=... to change it)"
+    return 0.5, "no wavelength in a batoid file: 0.5 µm assumed (pass wavelength=... to change it)"
 
 
 def load_batoid(path: Path | str, *, wavelength: float | None = None, obscurations: str = "strict",
@@ -579,7 +579,7 @@ def load_batoid(path: Path | str, *, wavelength: float | None = None, obscuratio
     InputError, UnsupportedFeatureError
         Naming the file, the item path (``opticalSystem.items[3] (Mirror 'PM')``) and the feature.
     """
-    import yaml
+    from surfvar.native import parse_yaml
 
     p = Path(path)
     if obscurations not in OBSCURATION_MODES:
@@ -590,12 +590,7 @@ def load_batoid(path: Path | str, *, wavelength: float | None = None, obscuratio
         raise InputError(f"{p}: cannot read file ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
         raise InputError(f"{p}: not UTF-8 text (byte {exc.start})") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark is not None else ""
-        raise InputError(f"{p}{line}: not valid YAML ({getattr(exc, 'problem', None) or exc})") from None
+    doc = parse_yaml(text, str(p))
     if not isinstance(doc, dict) or "opticalSystem" not in doc:
         raise InputError(f"{p}: not a batoid optics file (no top-level 'opticalSystem:' key)")
     b = _Builder(str(p), obscurations)

@@ -48,7 +48,7 @@ from .shapes import shape_from_dict
 
 SCHEMA_VERSION = 1
 
-__all__ = ["SCHEMA_VERSION", "system_to_dict", "system_from_dict", "dumps", "loads", "save", "load",
+__all__ = ["SCHEMA_VERSION", "system_to_dict", "system_from_dict", "dumps", "loads", "parse_yaml", "save", "load",
            "atomic_write", "atomic_write_text"]
 
 
@@ -306,14 +306,18 @@ def dumps(system: OpticalSystem) -> str:
     return header + yaml.safe_dump(system_to_dict(system), sort_keys=False, default_flow_style=None, width=100)
 
 
-def loads(text: str, where: str = "<string>") -> OpticalSystem:
+def parse_yaml(text: str, where: str = "<string>"):
+    """``yaml.safe_load(text)``; a syntax error becomes an InputError naming ``where`` and the line."""
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f":{mark.line + 1}" if mark is not None else ""
         raise InputError(f"{where}{line}: not valid YAML ({getattr(exc, 'problem', None) or exc})") from None
-    return system_from_dict(data, where)
+
+
+def loads(text: str, where: str = "<string>") -> OpticalSystem:
+    return system_from_dict(parse_yaml(text, where), where)
 
 
 def atomic_write(path: Path | str, write, binary: bool = True) -> Path:
