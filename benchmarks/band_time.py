@@ -35,8 +35,6 @@ CONFIGS = {
 
 
 def worker(args) -> None:
-    import numpy as np
-
     import surfvar
     from surfvar import registry
     from surfvar.analysis.bands import make_error_surface, parse_band

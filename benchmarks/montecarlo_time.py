@@ -21,8 +21,6 @@ Goal: 2000 trials × 31 fields × 21×21 rays within 60 s on the 2-core machine.
 from __future__ import annotations
 
 import argparse
-import math
-import os
 import shutil
 import sys
 import tempfile

@@ -34,7 +34,7 @@ wave through the global origin, so OPL differences are wavefront differences.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np

@@ -6,7 +6,6 @@ hand (reflection d' = d - 2 (d.n) n), and read(write(system)) == system round tr
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np

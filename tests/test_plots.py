@@ -4,7 +4,6 @@ closed forms and independent computations."""
 from __future__ import annotations
 
 import math
-import os
 import struct
 import subprocess
 import sys
