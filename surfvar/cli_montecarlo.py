@@ -82,7 +82,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print montecarlo.yaml as JSON."),
     ):
         """Monte Carlo: random surfaces inside each band's envelope, traced over all fields (yield), and the traditional tolerance."""
-        from .analysis.montecarlo import MonteCarloInterrupted, montecarlo
+        from .analysis.montecarlo import REFERENCES, MonteCarloInterrupted, montecarlo
 
         if not run_dir.is_dir():
             from .errors import InputError
@@ -115,8 +115,8 @@ def register(app: typer.Typer) -> None:
         con.print(f"[bold]{doc.get('system')}[/bold] surface {doc['surface']}: W_exp {doc['threshold_waves']:g} λ PV, "
                   f"{doc['fields']} fields × {doc['rays_per_field']} rays, {st['trials']} trials per band, seed {st['seed']}, "
                   f"{st.get('executor')}; nominal max PV {doc['nominal_pv_waves']['max']:.4f} λ")
-        ref = doc.get("reference", "fixed")
-        others = [r for r in ("fixed", "centroid", "chief") if r != ref]
+        ref = doc.get("reference", REFERENCES[0])
+        others = [r for r in REFERENCES if r != ref]
         short = {"fixed": "the nominal reference spheres, held fixed as in the analysis",
                  "centroid": "each trial's chief-ray sphere less piston and tilt",
                  "chief": "a sphere centred on each trial's chief-ray image point"}

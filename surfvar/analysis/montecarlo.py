@@ -250,7 +250,7 @@ PV_DEFINITIONS = {
     "fixed": "per field: max - min OPL to the field's nominal reference sphere, held fixed as in the analysis "
              "(Eqs. 3-4; waves); NaN (fail) if a ray is lost",
     "centroid": "per field: max - min of the OPL to a sphere centred on the trial's chief-ray image point, less its "
-                "area-weighted least-squares piston and tilt over the pupil (OpticStudio 'to centroid'; waves)",
+                "area-weighted least-squares piston and tilt over the pupil (surfvar trace's 'PV centroid'; waves)",
     "chief": "per field: max - min OPL to a sphere centred on the trial's chief-ray image point with the nominal "
              "exit-pupil radius (OpticStudio 'to chief'; waves)",
 }
