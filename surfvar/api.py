@@ -8,6 +8,9 @@ This module is the one surfvar module a plugin may import (besides numpy/scipy).
   usable as an overlay part of a surface shape, and :func:`orthonormalize`,
 * :class:`InnerProblem`, :class:`SolverResult`, :class:`Solver` — the inner-problem solver protocol
   (entry-point group ``surfvar.solvers``),
+* :class:`ClassSpace`, :class:`AdmissibleClass`, :class:`BoundClass` and the helper base
+  :class:`EllipsoidClass` — the admissible error classes of the guaranteed envelope (entry-point
+  group ``surfvar.classes``; docs/classes.md),
 * re-exports for basis authors: :func:`zernike_terms`, :func:`noll_to_nm`, :func:`fringe_to_nm`
   (from :mod:`surfvar.zernike`) and the error classes :class:`SurfvarError`, :class:`InputError`,
   :class:`AnalysisError`, :class:`PluginError`.
@@ -51,6 +54,7 @@ __all__ = [
     "Basis", "BasisFactory", "Footprint", "ErrorSurface", "orthonormalize", "basis_spec",
     "build_basis", "check_basis",
     "InnerProblem", "SolverResult", "Solver",
+    "ClassSpace", "AdmissibleClass", "BoundClass", "EllipsoidClass", "spectral_norm_2xp",
     "zernike_terms", "zernike_series", "noll_to_nm", "fringe_to_nm",
     "SurfvarError", "InputError", "AnalysisError", "PluginError",
 ]
@@ -830,3 +834,223 @@ class Solver(Protocol):
     def solve(self, problem: InnerProblem, **options) -> SolverResult:
         """Solve ``problem``; options are solver-specific (unknown ones raise :class:`InputError`)."""
         ...
+
+
+# ------------------------------------------------------------------------------------------------
+# Admissible error classes (entry-point group ``surfvar.classes``)
+# ------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class ClassSpace:
+    """Where a class is bound: the error surface of one analysed surface over its footprint.
+
+    ``err``'s columns are orthonormal over the footprint grid with **uniform area weight** (the
+    mean over the grid points of ``column_i · column_j`` is δ_ij), in Gram–Schmidt order of the
+    basis, so column 0 is piston and, for a basis that starts with piston and tilt, columns 1, 2
+    are the two tilts. The RMS over the footprint of an error with coefficients α is ``‖α‖``.
+
+    Attributes
+    ----------
+    err : ErrorSurface
+        The surface's error basis (mm per unit coefficient; slopes in rad).
+    x, y : ndarray (M,)
+        The footprint grid points (local mm), a square grid of spacing ``spacing`` masked to the
+        beam footprint.
+    B, Bx, By : ndarray (M, n)
+        Sag and slope of every column at the grid points.
+    free : tuple of int
+        Columns the alignment removes (``()``, ``(0,)`` or ``(0, 1, 2)``): they are not part of
+        the error, the residual after their least-squares removal (uniform over the footprint) is.
+    spacing : float
+        Grid spacing (mm).
+    hull : tuple or None
+        ``(x, y, B, Bx, By)`` at the grid points inside the footprint's convex hull (for classes
+        stated over the hull), or None when the footprint is convex to the grid's resolution.
+    diameter : float
+        The footprint's diameter (2 × the normalization radius, mm): frequencies are in cycles
+        per this length.
+    options : dict
+        Class options given by the user (e.g. ``sampling_length_mm``, ``frequency``).
+    """
+
+    err: Any
+    x: np.ndarray
+    y: np.ndarray
+    B: np.ndarray
+    Bx: np.ndarray
+    By: np.ndarray
+    free: tuple
+    spacing: float
+    hull: Any = None
+    diameter: float = 1.0
+    options: Mapping = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.B.shape[1])
+
+    @property
+    def error_terms(self) -> np.ndarray:
+        """Columns that are part of the error (all but the alignment's)."""
+        return np.array([j for j in range(self.n) if j not in self.free], dtype=np.intp)
+
+    def frequencies(self) -> np.ndarray:
+        """Cycles per footprint diameter of each column (the basis's own frequencies)."""
+        return np.asarray(self.err.frequencies(), dtype=float)
+
+    def hull_points(self):
+        """``(x, y, B, Bx, By)`` over the footprint's convex hull (the footprint itself when convex)."""
+        if self.hull is None:
+            return self.x, self.y, self.B, self.Bx, self.By
+        return self.hull
+
+
+@runtime_checkable
+class AdmissibleClass(Protocol):
+    """What the object behind a ``surfvar.classes`` entry point provides (a class is fine: it is
+    called without arguments to make one).
+
+    Attributes
+    ----------
+    name : str
+        Registered name (``slope-rms``).
+    unit : str
+        Unit of the band's ``LO:HI`` as the user types them (``urad``, ``nm``).
+    quantity : str
+        What LO:HI bound, in words (``SlopeRMS``).
+    """
+
+    name: str
+    unit: str
+    quantity: str
+
+    def bind(self, space: ClassSpace, lo: float, hi: float, options: Mapping | None = None) -> "BoundClass":
+        """The class of the band ``[lo, hi]`` (in :attr:`unit`) on ``space``."""
+        ...
+
+
+@runtime_checkable
+class BoundClass(Protocol):
+    """An admissible class bound to one surface and band: what the guaranteed envelope, the Monte
+    Carlo and ``surfvar check`` ask of it. Coefficient vectors ``a`` are over :attr:`terms`
+    (columns of the space); every member has ``a`` in the set described here.
+
+    * ``terms`` (q,): columns spanned by the class's errors; ``uncapped``: error columns the class
+      does not bound (a piston that is part of the error: only the envelope bounds it).
+    * ``ellipsoid()``: ``(L, radius)`` with every member ``a = L y``, ``‖y‖ ≤ radius`` (a
+      relaxation is allowed: the set may be larger than the class); ``radius = inf`` for none.
+      ``ellipsoid_exact``: the class *is* that ellipsoid (its maxima have closed forms).
+    * ``lipschitz``: ``|e(p) − e(q)| ≤ lipschitz·|p − q|`` for points of the footprint's hull
+      (inf when the class says nothing of the kind).
+    * ``cuts(a)``: linear rows ``(A, b)`` over ``a`` valid for every member (``A a' ≤ b``) that
+      ``a`` violates — the class's convex description beyond the ellipsoid, as a separation
+      oracle; empty arrays when none is violated.
+    * ``slope_bound(x, y)``: an upper bound of ``|∇e|`` (rad) at the points for every member
+      (for the second-order bound of the real-ray guarantee).
+    * ``value(e, ex, ey, w)``: the class's measure of a map (sag, slopes and area weights at
+      points of the footprint), in :attr:`unit` — what a shop checks.
+    * ``draw(xi, u)``: Monte Carlo trials: ``xi`` (T, q) standard normals, ``u`` (T,) uniforms →
+      (T, q) coefficients of members whose measure lies in ``[lo, hi]``.
+    * ``words()``: ``{"summary", "definition", "drawing_note"}`` for the report and the
+      specification sheet. ``to_dict()``: a YAML-safe description (name, lo, hi, unit, options).
+    """
+
+    name: str
+    lo: float
+    hi: float
+    unit: str
+    terms: np.ndarray
+    uncapped: np.ndarray
+    ellipsoid_exact: bool
+    lipschitz: float
+
+    def ellipsoid(self) -> tuple[np.ndarray, float]: ...
+
+    def cuts(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def slope_bound(self, x: np.ndarray, y: np.ndarray) -> np.ndarray: ...
+
+    def value(self, e: np.ndarray, ex: np.ndarray, ey: np.ndarray, w: np.ndarray) -> float: ...
+
+    def draw(self, xi: np.ndarray, u: np.ndarray) -> np.ndarray: ...
+
+    def words(self) -> dict: ...
+
+    def to_dict(self) -> dict: ...
+
+
+def spectral_norm_2xp(Px: np.ndarray, Py: np.ndarray) -> np.ndarray:
+    """Per row k the largest singular value of the 2×p matrix ``[Px[k]; Py[k]]`` — e.g. the
+    largest slope ``|∇e|`` at a point per unit ``‖y‖`` of a whitened error (vectorized)."""
+    a = np.einsum("ij,ij->i", Px, Px)
+    b = np.einsum("ij,ij->i", Py, Py)
+    c = np.einsum("ij,ij->i", Px, Py)
+    return np.sqrt(np.maximum(0.5 * (a + b) + np.sqrt(0.25 * (a - b) ** 2 + c * c), 0.0))
+
+
+class EllipsoidClass:
+    """A helper base for classes that are (or are relaxed to) an ellipsoid ``aᵀ G a ≤ radius²``
+    over their terms: whitening, the pointwise slope bound, the Monte Carlo draw and the
+    dictionary form. A subclass sets ``name``, ``unit``, ``quantity``, ``scale`` (user unit → the
+    ellipsoid's: 1e-6 for µrad → rad, 1e-6 for nm → mm) and calls :meth:`_setup`.
+    """
+
+    name = "ellipsoid"
+    unit = ""
+    quantity = ""
+    scale = 1.0
+    ellipsoid_exact = True
+    lipschitz = math.inf
+
+    def _setup(self, space: ClassSpace, lo: float, hi: float, terms, G: np.ndarray, options=None,
+               uncapped=()):
+        lo, hi = float(lo), float(hi)
+        if not (0 <= lo <= hi) or math.isnan(hi):
+            raise InputError(f"class {self.name}: need 0 <= LO <= HI, got {lo:g}:{hi:g}")
+        self.space, self.lo, self.hi = space, lo, hi
+        self.options = dict(options or {})
+        self.terms = np.asarray(terms, dtype=np.intp)
+        self.uncapped = np.asarray(uncapped, dtype=np.intp)
+        if self.terms.size == 0:
+            raise AnalysisError(f"class {self.name} {lo:g}:{hi:g}: no error term is left once the alignment "
+                                "terms are removed")
+        G = 0.5 * (np.asarray(G, float) + np.asarray(G, float).T)
+        try:
+            C = np.linalg.cholesky(G)
+        except np.linalg.LinAlgError:
+            raise AnalysisError(f"class {self.name}: one of its terms has no {self.quantity} (e.g. piston under a "
+                                "slope cap); the class cannot bound it") from None
+        self.G = G
+        self.L = np.linalg.inv(C.T)            # a = L y  ⇒  aᵀ G a = ‖y‖²
+        self.radius = hi * self.scale
+        self.radius_lo = lo * self.scale
+        return self
+
+    def ellipsoid(self):
+        return self.L, self.radius
+
+    def cuts(self, a):
+        return np.zeros((0, self.terms.size)), np.zeros(0)
+
+    def measure_coefficients(self, a) -> float:
+        """The class's measure (its unit) of coefficients ``a`` over :attr:`terms`."""
+        a = np.asarray(a, float)
+        return float(math.sqrt(max(float(a @ self.G @ a), 0.0))) / self.scale
+
+    def slope_bound(self, x, y):
+        _, Bx, By = self.space.err.design(x, y)
+        if math.isinf(self.radius):
+            return np.full(np.size(x), math.inf)
+        return spectral_norm_2xp(Bx[:, self.terms] @ self.L, By[:, self.terms] @ self.L) * self.radius
+
+    def draw(self, xi, u):
+        xi = np.asarray(xi, float)
+        s = (self.radius_lo + np.asarray(u, float) * (self.radius - self.radius_lo))
+        nrm = np.sqrt(np.einsum("ij,ij->i", xi, xi))
+        return (xi * (s / nrm)[:, None]) @ self.L.T
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "lo": self.lo, "hi": self.hi, "unit": self.unit,
+                "quantity": self.quantity, "options": dict(self.options),
+                "terms": [int(t) for t in self.terms], "uncapped": [int(t) for t in self.uncapped],
+                "free": [int(t) for t in self.space.free]}

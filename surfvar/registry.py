@@ -10,6 +10,7 @@ group                object behind the entry point               returned by
 ``surfvar.importers`` an importer (``sniff``, ``load``)          :func:`get_importer`
 ``surfvar.bases``     a basis factory ``f(n_terms, **params)``   :func:`get_basis`
 ``surfvar.solvers``   a solver instance, or a class making one   :func:`get_solver`
+``surfvar.classes``   an admissible error class (``bind``)       :func:`get_class`
 ==================== =========================================== ===========================
 
 Rules
@@ -43,15 +44,16 @@ from dataclasses import dataclass
 from surfvar.errors import PluginError
 
 __all__ = [
-    "GROUPS", "PluginInfo", "PluginWarning", "get_basis", "get_solver", "get_importer", "importers",
-    "bases", "solvers", "names", "describe", "refresh",
+    "GROUPS", "PluginInfo", "PluginWarning", "get_basis", "get_solver", "get_importer", "get_class", "importers",
+    "bases", "solvers", "classes", "names", "describe", "refresh",
 ]
 
 IMPORTERS = "surfvar.importers"
 BASES = "surfvar.bases"
 SOLVERS = "surfvar.solvers"
-GROUPS = (IMPORTERS, BASES, SOLVERS)
-_KIND = {IMPORTERS: "importer", BASES: "basis", SOLVERS: "solver"}
+CLASSES = "surfvar.classes"
+GROUPS = (IMPORTERS, BASES, SOLVERS, CLASSES)
+_KIND = {IMPORTERS: "importer", BASES: "basis", SOLVERS: "solver", CLASSES: "class"}
 
 
 class PluginWarning(UserWarning):
@@ -168,6 +170,14 @@ def _validate(group: str, name: str, obj):
         if not callable(inst.solve):
             raise TypeError(f"solver {name!r}: solve is not callable")
         return inst
+    if group == CLASSES:
+        inst = obj() if isinstance(obj, type) else obj
+        for attr in ("name", "unit", "quantity", "bind"):
+            if not hasattr(inst, attr):
+                raise TypeError(f"class {name!r} lacks the attribute {attr!r} (see surfvar.api.AdmissibleClass)")
+        if not callable(inst.bind):
+            raise TypeError(f"class {name!r}: bind is not callable")
+        return inst
     if group == IMPORTERS:
         for attr in ("sniff", "load"):
             if not callable(getattr(obj, attr, None)):
@@ -257,6 +267,11 @@ def get_solver(name: str):
     return _get(SOLVERS, name)
 
 
+def get_class(name: str):
+    """The admissible error class registered as ``name`` (see :class:`surfvar.api.AdmissibleClass`)."""
+    return _get(CLASSES, name)
+
+
 def get_importer(name: str):
     """The importer registered as ``name`` (an object with ``sniff`` and ``load``)."""
     return _get(IMPORTERS, name)
@@ -306,6 +321,11 @@ def bases() -> dict:
 def solvers() -> dict:
     """``{name: solver}`` of all usable solvers."""
     return _usable(SOLVERS)
+
+
+def classes() -> dict:
+    """``{name: class}`` of all usable admissible error classes."""
+    return _usable(CLASSES)
 
 
 def describe() -> list[PluginInfo]:

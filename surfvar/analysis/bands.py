@@ -29,18 +29,33 @@ BAND_KINDS = ("slope", "frequency")
 
 @dataclass(frozen=True)
 class Band:
+    """A band: ``[lo, hi]`` of a band kind (``slope``: the paper's SlopeRMS band; ``frequency``:
+    cycles per footprint diameter) and, for the guaranteed envelope, the admissible class it is
+    read in (``cls``, a ``surfvar.classes`` plugin name; ``slope-rms`` reads a slope band as the
+    paper does). ``unit``: the unit of lo and hi."""
+
     lo: float
     hi: float
     kind: str = "slope"
+    cls: str = "slope-rms"
+    unit: str = ""
 
     @property
     def label(self) -> str:
+        if self.cls != "slope-rms" and self.kind == "slope":
+            return f"{self.lo:g}-{self.hi:g} {self.unit or 'urad'} ({self.cls})"
         unit = "urad" if self.kind == "slope" else "cyc/D"
         return f"{self.lo:g}-{self.hi:g} {unit}"
 
     @property
     def key(self) -> str:
-        return f"{self.kind}_{self.lo:g}_{self.hi:g}".replace(".", "p").replace("inf", "inf")
+        head = self.kind if (self.cls == "slope-rms" or self.kind != "slope") else self.cls.replace("-", "")
+        return f"{head}_{self.lo:g}_{self.hi:g}".replace(".", "p").replace("inf", "inf")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Band":
+        return cls(float(d["lo"]), float(d["hi"]), d.get("kind", "slope"), d.get("class", "slope-rms"),
+                   d.get("class_unit", ""))
 
     @property
     def slope_bounds_rad(self) -> tuple[float, float]:
@@ -49,12 +64,17 @@ class Band:
         return 0.0, math.inf
 
     def to_dict(self) -> dict:
-        return {"lo": self.lo, "hi": self.hi, "kind": self.kind,
-                "unit": "urad" if self.kind == "slope" else "cycles per footprint diameter"}
+        d = {"lo": self.lo, "hi": self.hi, "kind": self.kind,
+             "unit": (self.unit or "urad") if self.kind == "slope" else "cycles per footprint diameter"}
+        if self.cls != "slope-rms":
+            d["class"] = self.cls
+            d["class_unit"] = self.unit
+        return d
 
 
-def parse_band(text: str, kind: str = "slope") -> Band:
-    """``"LO:HI"`` → Band. LO > HI, negative or non-numeric values are refused."""
+def parse_band(text: str, kind: str = "slope", cls: str = "slope-rms", unit: str = "") -> Band:
+    """``"LO:HI"`` → Band (in the unit of the band kind, or of the class ``cls``). LO > HI,
+    negative or non-numeric values are refused."""
     if kind not in BAND_KINDS:
         raise InputError(f"band kind {kind!r} unknown; choose slope or frequency")
     parts = str(text).split(":")
@@ -68,7 +88,7 @@ def parse_band(text: str, kind: str = "slope") -> Band:
         raise InputError(f"band {text!r}: need 0 <= LO <= HI")
     if lo > hi:
         raise InputError(f"band {text!r}: LO ({lo:g}) is greater than HI ({hi:g})")
-    return Band(lo, hi, kind)
+    return Band(lo, hi, kind, cls, unit)
 
 
 def make_error_surface(basis_name: str, n_terms: int, footprint, x, y, orthonormalize: bool = True,

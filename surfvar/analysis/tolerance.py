@@ -28,6 +28,7 @@ __all__ = ["ENVELOPES", "analyze", "BandResult", "AnalysisResult", "footprint_gr
            "envelope_bound", "check_determined", "band_warnings", "apply_trust"]
 
 GUARANTEE_RTOL = 1e-2   # a guaranteed band is flagged when its real-ray worst case exceeds W by more than this share
+GUARANTEE_VERSION = "guarantee/2"   # the real-ray guarantee (margins, check rays, uniform basis, classes)
 ENVELOPES = ("guaranteed", "paper")
 
 
@@ -280,7 +281,8 @@ def analyze(system, surface, threshold: float, bands: Sequence[str | Band], band
             max_outer: int = 30, forward_check: bool = True, source: str = "",
             progress: Callable[[str, int, float], None] | None = None,
             on_band: Callable[[dict, bool], None] | None = None, envelope: str = "guaranteed",
-            alignment: str | None = None) -> AnalysisResult:
+            alignment: str | None = None, error_class: str = "slope-rms", class_options: dict | None = None,
+            envelope_terms: int | None = None, coverage: str = "dense") -> AnalysisResult:
     """Upper/lower surface-variation maps of surface ``surface`` for each band.
 
     ``threshold``: W_exp, the wavefront PV limit in waves. ``bands``: "LO:HI" strings or Bands.
@@ -288,7 +290,12 @@ def analyze(system, surface, threshold: float, bands: Sequence[str | Band], band
     between the two maps keeps every field's PV ≤ W) or ``paper`` (the least-squares upper and
     lower surfaces of the method paper, Eqs. 3–5). ``alignment`` (guaranteed only): ``none``,
     ``piston`` or ``piston-tilt`` (default) — the terms an assembly removes, taken out of the
-    admissible class and of the PV (tilt-removed reference for ``piston-tilt``).
+    admissible class and of the PV (tilt-removed reference for ``piston-tilt``). ``error_class``
+    (guaranteed only): the admissible class a band is read in (a ``surfvar.classes`` plugin:
+    ``slope-rms`` (default, the paper's band in µrad), ``slope-max`` (µrad), ``height-rms`` (nm));
+    ``class_options`` its options (``sampling_length_mm``, ``frequency``); ``envelope_terms`` the
+    number of basis columns the envelope maps use (default 45); ``coverage``: ``dense`` (the check
+    rays: a pupil twice as dense and the mid fields, default) or ``analysis`` (the analysis rays).
     ``formulation``, ``solver``, ``method`` (``real-ray`` or ``normal-projection``) choose how the
     paper's problems are solved. Returns an :class:`AnalysisResult`; with ``run_dir`` the results
     are written there.
@@ -333,7 +340,19 @@ def analyze(system, surface, threshold: float, bands: Sequence[str | Band], band
         raise InputError(f"solver {solver!r} cannot solve the {form} formulation's problems "
                          f"(it supports {', '.join(sorted(solver_obj.supports))})")
     registry.get_basis(basis)  # unknown basis → error listing the registered ones, before any work
-    band_objs = [b if isinstance(b, Band) else parse_band(b, band_kind) for b in bands]
+    cls_plugin = None
+    if envelope == "guaranteed":
+        if band_kind == "frequency" and error_class == "slope-rms":
+            # the frequency band of the guaranteed envelope is the height-rms class over the band's
+            # terms without a cap (only the envelope bounds it)
+            raise InputError("--band-kind frequency is read by the paper envelope only; for the guaranteed envelope use "
+                             "--class height-rms --frequency LO:HI --band 0:SIGMA_NM (a band-limited RMS height cap)")
+        cls_plugin = registry.get_class(error_class)
+    if coverage not in ("dense", "analysis"):
+        raise InputError(f"coverage {coverage!r} unknown; choose dense or analysis")
+    unit = getattr(cls_plugin, "unit", "") if cls_plugin is not None else ""
+    band_objs = [b if isinstance(b, Band) else parse_band(b, band_kind, error_class if cls_plugin else "slope-rms", unit)
+                 for b in bands]
     if not band_objs:
         raise InputError("give at least one --band LO:HI")
     k = system.resolve_surface(surface)
@@ -353,19 +372,30 @@ def analyze(system, surface, threshold: float, bands: Sequence[str | Band], band
         "n_fields": setup.F, "rays_per_field": setup.R, "max_outer": max_outer,
         "envelope": envelope, "alignment": alignment,
     }
+    if envelope == "guaranteed":
+        inputs.update({"class": error_class, "class_options": dict(class_options or {}),
+                       "envelope_terms": int(envelope_terms or 0) or None, "coverage": coverage,
+                       "guarantee_version": GUARANTEE_VERSION})
     ihash = _inputs_hash(inputs)
     # before any band: do the rays determine the basis terms at all?
     check_determined(setup, make_error_surface(basis, terms, setup.footprint, setup.x0, setup.y0, orthonormalize),
                      basis, terms)
     run = Path(run_dir) if run_dir is not None else None
     results: list[BandResult] = []
-    band_dicts = []
-    for b in band_objs:
+    band_dicts = [None] * len(band_objs)
+    grun = None
+    order = list(range(len(band_objs)))
+    if envelope == "guaranteed":
+        # steeper bands first: a band whose class is contained in a steeper one's starts from it
+        order.sort(key=lambda q: -band_objs[q].hi)
+    contained_by: dict = {}
+    for q in order:
+        b = band_objs[q]
         cached = _load_band(run, b, ihash) if (run is not None and resume) else None
         if cached is not None:
             if "trusted" not in cached.get("stats", {}):
                 apply_trust(cached, threshold)   # a band saved before the trust checks existed
-            band_dicts.append(cached)
+            band_dicts[q] = cached
             if progress:
                 progress(f"{b.label} (resumed)", -1, float("nan"))
             if on_band:
@@ -378,13 +408,22 @@ def analyze(system, surface, threshold: float, bands: Sequence[str | Band], band
                 br, bd = _paper_band(setup, b, threshold, basis, terms, orthonormalize, solver_obj, form, max_outer,
                                      forward_check, progress, X, Y, mask)
             else:
-                br, bd = _guaranteed_band(setup, b, threshold, basis, terms, alignment, forward_check, progress,
-                                          X, Y, mask)
+                if grun is None:
+                    from .guarantee.envelope import GuaranteeRun
+
+                    grun = GuaranteeRun(system, [k], setup.fields, setup.pupil, setup.wavelength_um,
+                                        registry.get_basis(basis), terms, [setup.footprint], alignment,
+                                        labels={k: system.surfaces[k].label or str(k)}, dense=coverage == "dense",
+                                        options=class_options, envelope_terms=envelope_terms)
+                br, bd, env = _guaranteed_band(grun, setup, b, threshold, cls_plugin, class_options, forward_check,
+                                               progress, contained_by.get("last"))
+                if env is not None:
+                    contained_by["last"] = env
         bd["inputs_hash"] = ihash
         if run is not None:
             _save_band(run, b, bd)
         results.append(br)
-        band_dicts.append(bd)
+        band_dicts[q] = bd
         if on_band:
             on_band(bd, False)
     summary = {
@@ -458,42 +497,76 @@ def _paper_band(setup: Setup, b: Band, threshold: float, basis: str, terms: int,
     return br, bd
 
 
-def _guaranteed_band(setup: Setup, b: Band, threshold: float, basis: str, terms: int, alignment: str,
-                     forward_check: bool, progress, X, Y, mask):
-    """One band's guaranteed envelope (:mod:`.guarantee`): maps, numbers and the worst errors."""
-    from .guarantee import guaranteed_envelope
-
+def _guaranteed_band(grun, setup: Setup, b: Band, threshold: float, cls_plugin, class_options, forward_check: bool,
+                     progress, containing):
+    """One band's guaranteed envelope (:mod:`.guarantee`): maps, numbers and the worst errors.
+    Returns (BandResult, band dict, (au, al) or None)."""
     t0 = time.perf_counter()
-    err = make_error_surface(basis, terms, setup.footprint, setup.x0, setup.y0, True, None)
-    cb = None
     if progress:
-        tried = iter(range(1, 10 ** 6))
-        cb = lambda wp, worst, _b=b: progress(_b.label, next(tried), worst)   # noqa: E731
         progress(b.label, 0, float("nan"))
-    g = guaranteed_envelope(setup, err, b, threshold, alignment, progress=cb)
-    F = setup.F
-    i_worst = int(np.nanargmax(g.worst_real))
+        tried = iter(range(1, 10 ** 6))
+        cb = lambda sigma, ok, _b=b: progress(_b.label, next(tried), sigma if ok else float("inf"))   # noqa: E731
+    else:
+        cb = None
+    classes = grun.bind(cls_plugin, b.lo, b.hi, class_options)
+    g = grun.band(classes, threshold, containing=containing, progress=cb)
+    cr = grun.cr
+    sp = grun.spaces[0]
+    X, Y, mask = grun.grids[0]
+    cls = classes[0]
+    worst = sorted(g.worst, key=lambda w: -w.pv_waves)
+    ana = cr.analysis_field
+    bound = np.asarray(g.bound, float)
+    fin = np.isfinite(bound)
+    i_b = int(np.nanargmax(np.where(fin, bound, -np.inf))) if fin.any() else 0
+    w_real = worst[0].pv_waves if worst else (float(np.nanmax(bound)) if fin.any() else math.nan)
+    w_field = worst[0].field if worst else i_b
+    ref = "best-tilt" if grun.alignment == "piston-tilt" else "fixed"
+    words = cls.words()
+    conditions = {
+        "first_order": "every ray's OPL changes by g·e(x) at its hit to first order (Fermat); beyond it the margins "
+                       "bound the slope response (traced per ray) for the class's largest local slope",
+        "margin_max_waves": g.margins_max,
+        "basis": sp.err.basis.name, "terms": int(sp.n), "envelope_terms": int(grun.envelope_terms[0]),
+        "normalization_circle_mm": sp.err.footprint.to_dict(),
+        "orthonormal_over": "the footprint grid, uniform area weight",
+        "class": words.get("summary"), "class_definition": words.get("definition"),
+        "alignment": grun.alignment, "reference": ref,
+        "check_rays": {"fields": int(cr.F), "analysis_fields": int(ana.sum()), "mid_fields": int((~ana).sum()),
+                       "pupil": cr.dense_pupil_spec, "analysis_pupil": cr.pupil_spec, "rays": int(cr.N)},
+        "footprint": "the union of the check fields' beam outlines on the surface, dilated by one grid cell "
+                     f"({sp.spacing:.3g} mm)",
+    }
     stats = {
-        "envelope": "guaranteed", "alignment": alignment, "reference": g.cls.reference,
+        "envelope": "guaranteed", "alignment": grun.alignment, "reference": ref, "class": cls.name,
         "unbounded": bool(g.unbounded),
-        "worst_pv_waves": float(np.nanmax(g.worst_real)),
-        "worst_pv_first_order_waves": float(np.max(g.worst_first_order)),
-        "worst_pv_field": [float(setup.fields.x[i_worst]), float(setup.fields.y[i_worst])],
+        "worst_pv_waves": float(w_real),
+        "worst_pv_certified_waves": float(np.nanmax(bound)) if fin.any() else None,
+        "worst_pv_first_order_waves": (float(max(w.first_order_waves for w in worst)) if worst else None),
+        "worst_pv_field": [float(cr.fx[w_field]), float(cr.fy[w_field])],
+        "worst_pv_field_is_analysis_field": bool(ana[w_field]),
         "worst_pv_over": "the class of the band (no envelope needed)" if g.unbounded else "the envelope",
-        "class_worst_pv_waves": float(np.max(g.class_worst)) if np.all(np.isfinite(g.class_worst)) else None,
-        "constant_tolerance_t0_um": g.t0 * 1e3,
-        "threshold_prime_waves": g.threshold_p,
-        "margin_waves": float(threshold - g.target),
-        "slope_star_urad": (None if not np.isfinite(g.cap_star) else g.cap_star * 1e6),
-        "seconds_guarantee": g.seconds,
-        "worst_bound_exact": bool(g.exact),
+        "class_worst_pv_waves": float(np.nanmax(g.class_worst)) if np.any(np.isfinite(g.class_worst)) else None,
+        "class_worst_pv_upper_waves": (float(np.nanmax(g.class_upper)) if g.class_upper is not None
+                                       and np.any(np.isfinite(g.class_upper)) else None),
+        "constant_tolerance_t0_um": (g.t0 * 1e3 if math.isfinite(g.t0) else None),
+        "scale_sigma": g.sigma,
+        "threshold_prime_waves": None,
+        "margin_waves": 0.0,
+        "margin_max_waves": g.margins_max,
+        "slope_star_urad": None,
+        "seconds_guarantee": float(sum(g.seconds.values())),
+        "seconds_parts": {k: float(v) for k, v in g.seconds.items()},
+        "worst_bound_exact": True,
         "envelope_exists": bool(g.exists),
         "smallest_threshold_waves": g.smallest_threshold,
+        "conditions": conditions,
     }
     if not g.exists:
-        stats["worst_pv_over"] = "the nominal system (no envelope exists)"
+        stats["worst_pv_over"] = "the nominal system with its margins (no envelope exists)"
     sides = {}
     error_surface = {}
+    env = None
     if g.unbounded or not g.exists:
         stats.update({"variation_rms_um": None, "variation_mean_um": None, "variation_pv_um": None,
                       "loosest_um": None, "loosest_at_mm": None, "tightest_um": None, "tightest_at_mm": None,
@@ -501,35 +574,54 @@ def _guaranteed_band(setup: Setup, b: Band, threshold: float, basis: str, terms:
                       "grid_points": int(mask.sum())})
         map_csv = ""
     else:
-        e_up, e_lo = err.with_coefficients(g.au), err.with_coefficients(g.al)
+        e_up, e_lo = sp.err.with_coefficients(g.au[0]), sp.err.with_coefficients(g.al[0])
         Zu, Zl = e_up.sag(X, Y), e_lo.sag(X, Y)
         stats.update(_variation_stats(X, Y, mask, Zu, Zl))
         for side, e in (("upper", e_up), ("lower", e_lo)):
-            sides[side] = {"coefficients_mm": [float(v) for v in e.coefficients],
-                           "rms_um": stats[f"{side}_rms_um"]}
+            sides[side] = {"coefficients_mm": [float(v) for v in e.coefficients], "rms_um": stats[f"{side}_rms_um"]}
         error_surface = {"upper": e_up.to_dict(), "lower": e_lo.to_dict()}
         map_rows = np.stack([X.ravel(), Y.ravel(), np.where(mask, Zu, np.nan).ravel() * 1e3,
                              np.where(mask, Zl, np.nan).ravel() * 1e3,
                              np.where(mask, Zu - Zl, np.nan).ravel() * 1e3], axis=-1)
         map_csv = _csv(map_rows, ("x_mm", "y_mm", "upper_um", "lower_um", "variation_um"))
-    # the forward check of a guaranteed envelope: each field's worst error, traced with real rays
+        env = (g.au, g.al)
     fwd = []
     if forward_check:
-        for f in range(F):
-            if g.worst_alpha[f] is None:
-                continue
-            fwd.append([float(setup.fields.x[f]), float(setup.fields.y[f]), "worst", float(g.worst_real[f]),
-                        float("nan")])
+        for w in worst:
+            fwd.append([float(cr.fx[w.field]), float(cr.fy[w.field]), "worst", float(w.pv_waves), float("nan")])
+    ecd = {**cls.to_dict(), "alignment": grun.alignment, "reference": ref, "words": words,
+           "band_kind": b.kind, "piston_is_error": grun.alignment == "none"}
     bd = {"band": b.to_dict(), "stats": stats, "sides": sides, "labels_swapped": False,
-          "seconds": time.perf_counter() - t0, "error_class": g.cls.to_dict(),
+          "seconds": time.perf_counter() - t0, "error_class": ecd,
           "forward_check": [dict(zip(("field_x", "field_y", "side", "pv_waves", "rms_waves"), r)) for r in fwd],
-          "worst_errors_mm": [None if a is None else [float(v) for v in a] for a in g.worst_alpha],
-          "search": g.history, "error_surface": error_surface or {"basis": err.to_dict()}}
+          "worst_errors_mm": [[float(v) for v in w.coefficients[0]] for w in worst],
+          "worst_errors": [{"field": [float(cr.fx[w.field]), float(cr.fy[w.field])], "pv_waves": float(w.pv_waves),
+                            "first_order_waves": float(w.first_order_waves),
+                            "certified_waves": float(bound[w.field]), "steps": int(w.steps)} for w in worst],
+          "search": g.history, "error_surface": error_surface or {"basis": sp.err.to_dict()},
+          "space": {"grid_n": int(X.shape[0]), "mask": _pack_mask(mask), "spacing_mm": float(sp.spacing),
+                    "alignment": grun.alignment}}
     apply_trust(bd, threshold)
     bd["_map_csv"] = map_csv
     bd["_forward_csv"] = _csv(fwd, ("field_x", "field_y", "side", "pv_waves", "rms_waves"))
-    br = BandResult(b, None, None, g.au, g.al, False, stats, sides, fwd, map_csv, time.perf_counter() - t0)
-    return br, bd
+    br = BandResult(b, None, None, None if env is None else g.au[0], None if env is None else g.al[0], False, stats,
+                    sides, fwd, map_csv, time.perf_counter() - t0)
+    return br, bd, env
+
+
+def _pack_mask(mask: np.ndarray) -> str:
+    """A boolean grid mask as base64 of its packed bits (row-major)."""
+    import base64
+
+    return base64.b64encode(np.packbits(np.asarray(mask, bool).ravel()).tobytes()).decode("ascii")
+
+
+def unpack_mask(text: str, n: int) -> np.ndarray:
+    """Inverse of :func:`_pack_mask` for an n×n grid."""
+    import base64
+
+    bits = np.unpackbits(np.frombuffer(base64.b64decode(text), dtype=np.uint8))[: n * n]
+    return bits.astype(bool).reshape(n, n)
 
 
 def _plugin_info(group: str, name: str) -> dict:
@@ -564,7 +656,7 @@ def _write_run(run: Path, summary: dict, band_dicts: list) -> None:
     rd = RunDir(run)
     sweep = []
     for bd in band_dicts:
-        key = Band(bd["band"]["lo"], bd["band"]["hi"], bd["band"]["kind"]).key
+        key = Band.from_dict(bd["band"]).key
         if "_map_csv" in bd:
             if bd["_map_csv"]:
                 atomic_write_text(rd.map_csv(key), bd["_map_csv"])

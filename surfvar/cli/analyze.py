@@ -22,6 +22,8 @@ EXIT_UNTRUSTED = 3
 ENVELOPE_HELP = ("guaranteed (default): the widest maps such that every error of the band lying between them keeps "
                  "every field's PV ≤ W (first order, checked with real rays; docs/guaranteed-envelope.md). paper: the "
                  "method paper's least-squares upper and lower surfaces (Eqs. 3–5); not a guarantee.")
+CLASS_HELP = ("guaranteed envelope: the admissible class a band reads in — slope-rms (default; SlopeRMS µrad), "
+              "slope-max (max slope µrad), height-rms (band RMS height nm), or a plugin's name.")
 ALIGNMENT_HELP = ("guaranteed envelope only: none, piston, or piston-tilt (default) — the terms the assembly sets, "
                   "removed from the band's errors; with piston-tilt the PV is taken with each field's tilt free "
                   "(best tilt). The paper envelope keeps both (none).")
@@ -159,6 +161,15 @@ def analyze_cmd(
     glass_substitute: str = typer.Option("none", "--glass-substitute", help=GLASS_SUBSTITUTE_HELP),
     envelope: str = typer.Option("guaranteed", "--envelope", help=ENVELOPE_HELP),
     alignment: Optional[str] = typer.Option(None, "--alignment", help=ALIGNMENT_HELP),
+    error_class: str = typer.Option("slope-rms", "--class", help=CLASS_HELP),
+    sampling_length: float = typer.Option(0.0, "--sampling-length", help="slope-max: slope over this length (mm; 0: "
+                                                                          "the gradient)."),
+    frequency: Optional[str] = typer.Option(None, "--frequency", help="height-rms: frequency band LO:HI (cycles per "
+                                                                       "footprint diameter; default every term)."),
+    envelope_terms: Optional[int] = typer.Option(None, "--envelope-terms", help="Basis columns of the guaranteed maps "
+                                                                                 "(default 45)."),
+    coverage: str = typer.Option("dense", "--coverage", help="Guarantee checked on 'dense' rays (pupil ×2, mid "
+                                                             "fields; default) or on the 'analysis' rays only."),
 ):
     """Upper/lower permissible surface-variation maps per band.
 
@@ -195,7 +206,9 @@ def analyze_cmd(
             res = analyze(sysm, k, threshold, bands, band_kind=band_kind, basis=basis, terms=terms, solver=solver,
                           formulation=formulation, method=method, fields=fields, pupil=pupil, run_dir=run,
                           resume=not no_resume, source=system, progress=prog.iteration if prog.wanted else None,
-                          on_band=prog.band, envelope=envelope, alignment=alignment)
+                          on_band=prog.band, envelope=envelope, alignment=alignment, error_class=error_class,
+                          class_options=_class_options(error_class, sampling_length, frequency),
+                          envelope_terms=envelope_terms, coverage=coverage)
     except KeyboardInterrupt:
         from rich.markup import escape
 
@@ -278,6 +291,27 @@ def _closing(con, res, run, untrusted) -> None:
         raise typer.Exit(EXIT_UNTRUSTED)
 
 
+def _class_options(name: str, sampling_length: float, frequency) -> dict:
+    """The options of the class ``name`` from the command line (each refused for another class)."""
+    opts: dict = {}
+    if sampling_length:
+        if name != "slope-max":
+            raise InputError(f"--sampling-length applies to --class slope-max, not {name}")
+        opts["sampling_length_mm"] = float(sampling_length)
+    if frequency is not None:
+        if name != "height-rms":
+            raise InputError(f"--frequency applies to --class height-rms, not {name}")
+        parts = str(frequency).split(":")
+        try:
+            lo, hi = (float(v) for v in parts)
+        except ValueError:
+            raise InputError(f"--frequency {frequency!r}: expected LO:HI in cycles per footprint diameter") from None
+        if not 0 <= lo <= hi:
+            raise InputError(f"--frequency {frequency!r}: need 0 <= LO <= HI")
+        opts["frequency"] = [lo, hi]
+    return opts
+
+
 def _guaranteed_table(con, res, name, k, threshold, basis, terms) -> None:
     """The table of a guaranteed run: per band the envelope's width, its real-ray worst case, and
     what it is compared with (the class alone, the constant tolerance t0)."""
@@ -288,8 +322,8 @@ def _guaranteed_table(con, res, name, k, threshold, basis, terms) -> None:
               f"envelope, alignment {inp['alignment']}, {inp['n_fields']} fields × {inp['rays_per_field']} rays, basis "
               f"{basis} ({terms}); nominal max PV {res.summary['nominal_pv_waves']['max']:.4f} λ")
     t = Table(show_header=True, header_style="bold")
-    for col in ("band", "width RMS (µm)", "loosest (µm)", "tightest (µm)", "worst PV (λ)",
-                "class alone (λ)", "S* (µrad)", "W′ (λ)", "t0 (µm)", "trusted", "time (s)"):
+    for col in ("band", "width RMS (µm)", "loosest (µm)", "tightest (µm)", "worst PV (λ)", "certified (λ)",
+                "class alone (λ)", "σ", "t0 (µm)", "trusted", "time (s)"):
         t.add_column(col, justify="right")
     for bd in res.bands:
         b = bd["band"]
@@ -304,8 +338,8 @@ def _guaranteed_table(con, res, name, k, threshold, basis, terms) -> None:
                   "[green]unbounded[/green]" if unb else "[red]no envelope[/red]" if none
                   else fmt(st["variation_rms_um"], ".4g"),
                   "—" if unb else fmt(st["loosest_um"], ".4g"),
-                  "—" if unb else fmt(st["tightest_um"], ".4g"), pv_txt, fmt(st.get("class_worst_pv_waves"), ".3f"),
-                  fmt(st.get("slope_star_urad"), ".4g"), fmt(st.get("threshold_prime_waves"), ".4f"),
+                  "—" if unb else fmt(st["tightest_um"], ".4g"), pv_txt, fmt(st.get("worst_pv_certified_waves"), ".4f"),
+                  fmt(st.get("class_worst_pv_waves"), ".3f"), fmt(st.get("scale_sigma"), ".4g"),
                   "—" if none else fmt(st.get("constant_tolerance_t0_um"), ".4g"),
                   "yes" if st.get("trusted", True) else "[red]NO[/red]", fmt(bd["seconds"], ".1f"))
     con.print(t)
@@ -326,7 +360,9 @@ def _guaranteed_table(con, res, name, k, threshold, basis, terms) -> None:
     con.print("width RMS, loosest, tightest: the width upper − lower of the envelope over the footprint (unbounded: "
               "any error of the band passes, no map needed). worst PV: the "
               "worst error of the band inside the envelope (or of the band alone when any error passes), traced with "
-              "real rays, on the " + ("best-tilt" if inp["alignment"] == "piston-tilt" else "fixed nominal")
-              + " reference. class alone: the band's own worst case without an envelope. S*: the largest SlopeRMS for "
-              "which any error passes. W′: the pointwise threshold of the envelope chosen. t0: the zero-centred "
+              "real rays by the analysis's own search, on the " + ("best-tilt" if inp["alignment"] == "piston-tilt" else
+                                                                    "fixed nominal")
+              + " reference. certified: the bound the certificate proves (first order plus the margins for the "
+              "class's largest local slope; over every check ray and field). class alone: the band's own worst case "
+              "without an envelope. σ: the envelope's scale against the widest pointwise one. t0: the zero-centred "
               "constant tolerance every envelope beats.")

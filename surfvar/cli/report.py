@@ -80,7 +80,7 @@ def report_run(run: Path, quiet: bool = False) -> list:
     fp = summary.get("footprint") or {}
     n_fit = int(inp.get("terms", 37)) if str(inp.get("basis", "")).startswith("zernike") else 37
     for bd in summary.get("bands", []):
-        b = Band(float(bd["band"]["lo"]), float(bd["band"]["hi"]), bd["band"].get("kind", "slope"))
+        b = Band.from_dict(bd["band"])
         key, fb = b.key, {}
         lab = f"{name} surface {inp['surface']}, band {b.lo:g}–{b.hi:g} {'µrad' if b.kind == 'slope' else 'cycles/D'}"
         csv = rd.map_csv(key)

@@ -27,55 +27,38 @@ from .overlay import OverlayModel, overlay_model
 from .sampler import trial_rng
 
 #: Recorded in montecarlo.yaml and in the resume hash of a band-sampler run.
-BAND_SAMPLER_VERSION = "band/1"
+BAND_SAMPLER_VERSION = "band/2"   # /2: the class plugins draw (uniform basis over the footprint)
+
+
+def _bound_class(cd: dict, bfile: dict):
+    """The band's admissible class rebound on its space (the same bits in every process)."""
+    from ... import registry
+    from ..guarantee.space import band_space
+
+    opts = dict(cd.get("options") or {})
+    space, _ = band_space(bfile, opts)
+    return registry.get_class(cd["name"]).bind(space, float(cd["lo"]), float(cd["hi"]), opts)
 
 
 def class_setup(ctx: RayContext, entry: dict, threshold: float, analysis_setup=None) -> dict:
-    """The parts of a band's trial distribution computed once, in the calling process, and sent
-    to every worker (so the coefficients of a trial have the same bits wherever it is drawn):
-    the class, ``Linv`` (whitened shape → class-term coefficients, from the analysis'
-    first-order model :func:`surfvar.analysis.guarantee.build_model`) and the scale law.
-    ``analysis_setup``: the analysis's own rays (engine.Setup) when the trials are traced on
-    another ray set, so the band's SlopeRMS is measured as the analysis defined it (its map grid
-    over its footprint)."""
-    from dataclasses import replace
-    from types import SimpleNamespace
-
-    from ...api import ErrorSurface
-    from ..guarantee import ErrorClass, build_model
-
+    """The parts of a band's trial distribution computed once in the calling process and sent to
+    every worker: the class description (each worker rebinds the class plugin on the band's
+    space, :func:`_bound_class`) and the law (the class's own ``draw``: a measure uniform in
+    ``[LO, HI]``)."""
     bfile = entry.get("file") or {}
     cd = bfile.get("error_class")
-    if not isinstance(cd, dict):
-        raise InputError(f"band {entry['band'].label}: its band file records no error_class; the band sampler needs "
-                         "a run of `surfvar analyze --envelope guaranteed` (use --sampler stress for a paper run)")
-    cls = ErrorClass.from_dict(cd)
-    es = entry["error_surface"]
+    if not isinstance(cd, dict) or "name" not in cd or "space" not in bfile:
+        raise InputError(f"band {entry['band'].label}: its band file records no admissible class of the guaranteed "
+                         "envelope (a run of an earlier surfvar, or of --envelope paper): run `surfvar analyze` again "
+                         "(or use --sampler stress for a paper run)")
     unbounded = bool(entry["summary"].get("stats", {}).get("unbounded", False))
-    tmpl = ErrorSurface.from_dict(es["upper"] if "upper" in es else es["basis"])
-    err = tmpl.with_coefficients(np.zeros(tmpl.n_coefficients))
-    # build_model reads the nominal Fermat factor from the setup's nominal evaluation, which the
-    # ray context keeps as ``fermat_factor``
-    setup = analysis_setup if analysis_setup is not None else replace(ctx.setup, ev0=SimpleNamespace(g=ctx.fermat_factor))
-    gm = build_model(setup, err, cls)
-    s_lo, s_hi = cls.lo * 1e-6, cls.cap_value
-    if cls.cap == "slope" and math.isfinite(s_hi):
-        law = {"scale": "slope", "slope_urad": [s_lo * 1e6, s_hi * 1e6]}
-        Linv = np.ascontiguousarray(gm.Linv)
-    else:
-        if unbounded:
-            raise AnalysisError(f"band {entry['band'].label}: unbounded without a slope cap; no trial scale is defined")
-        au = np.array(es["upper"]["coefficients"], float)
-        al = np.array(es["lower"]["coefficients"], float)
-        half = 0.5 * float(np.mean(gm.grid_B @ (au - al)))
-        if not half > 0:
-            raise AnalysisError(f"band {entry['band'].label}: the envelope has no width; no trial scale is defined")
-        law = {"scale": "rms", "rms_um": half * 1e3,
-               "rms_rule": "the envelope's mean half-width over the map grid, as the sag RMS over the analysis "
-                           "rays' nominal hits (where the terms are orthonormal)"}
-        Linv = np.eye(len(cls.terms))
-    return {"class": cls.to_dict(), "Linv": Linv, "law": law, "unbounded": unbounded,
-            "threshold": float(threshold)}
+    cls = _bound_class(cd, bfile)
+    law = {"scale": "class", "class": cd["name"], "measure": getattr(cls, "quantity", ""), "unit": cd.get("unit"),
+           "range": [float(cd["lo"]), float(cd["hi"])],
+           "rule": "xi ~ N(0, I) over the class's terms, whitened by its ellipsoid, scaled so that the class's own "
+                   "measure is uniform in [LO, HI] (the class plugin's draw)"}
+    return {"class": cd, "law": law, "unbounded": unbounded, "threshold": float(threshold),
+            "space": bfile["space"], "q": int(cls.terms.size)}
 
 
 def band_model(ctx: RayContext, spec: dict) -> OverlayModel:
@@ -87,12 +70,13 @@ def band_model(ctx: RayContext, spec: dict) -> OverlayModel:
     err = tmpl.with_coefficients(np.zeros(tmpl.n_coefficients))
     model = overlay_model(ctx, err, spec["key"])
     cs = spec["class_setup"]
-    cls = cs["class"]
+    cd = cs["class"]
+    cls = _bound_class(cd, {"error_surface": es, "space": cs["space"]})
     Bg = err.design(ctx.grid_x, ctx.grid_y, derivatives=False)[0]
     Bc = np.ascontiguousarray(np.vstack([model.B0, Bg]))          # check points: ray hits, map grid
-    data = {"sampler": "band", "Bc": Bc, "terms": np.array(cls["terms"], np.intp), "Linv": cs["Linv"],
-            "law": cs["law"], "piston": int(cls["piston_term"]), "piston_is_error": bool(cls["piston_is_error"]),
-            "reference": cls["reference"], "bounded": not cs["unbounded"], "lo": None, "hi": None}
+    data = {"sampler": "band", "Bc": Bc, "terms": np.asarray(cls.terms, np.intp), "cls": cls,
+            "law": cs["law"], "piston": 0, "piston_is_error": bool(cd.get("piston_is_error")),
+            "reference": cd["reference"], "bounded": not cs["unbounded"], "lo": None, "hi": None}
     if data["bounded"]:
         au = np.array(es["upper"]["coefficients"], float)
         al = np.array(es["lower"]["coefficients"], float)
@@ -126,15 +110,9 @@ def sample_band(model: OverlayModel, seed: int, tag: int, block: int):
         Xi[i] = rng.standard_normal(q)
         us[i] = rng.random()
         up[i] = rng.random()
-    nrm = np.sqrt(np.add.reduce(Xi * Xi, axis=1))
-    law = d["law"]
-    if law["scale"] == "slope":
-        s_lo, s_hi = (v * 1e-6 for v in law["slope_urad"])
-        scale = s_lo + us * (s_hi - s_lo)
-        At = dmm(Xi * (scale / nrm)[:, None], np.ascontiguousarray(d["Linv"].T))   # rows Linv·y, |y| = s
-    else:
-        scale = np.full(BLOCK, law["rms_um"] * 1e-3)
-        At = Xi * (scale / nrm)[:, None]
+    lo_, hi_ = d["law"]["range"]
+    scale = lo_ + us * (hi_ - lo_)              # the class's measure drawn (its unit); the class draws the same
+    At = d["cls"].draw(Xi, us)
     A = np.zeros((BLOCK, model.p))
     A[:, terms] = At
     if not d["bounded"]:

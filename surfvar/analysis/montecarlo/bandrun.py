@@ -33,13 +33,13 @@ def run_band_sampler(runner, ctx: RayContext, entry: dict, trials: int, seed: in
             "tag": tag}
     config = dict(config_base, band=b.key, tag=tag, surfaces=surfaces, sampler=BAND_SAMPLER_VERSION,
                   error_class=cs["class"], law=cs["law"], threshold=float(threshold),
-                  linv=hashlib.sha256(np.ascontiguousarray(cs["Linv"]).tobytes()).hexdigest())
+                  space=hashlib.sha256(json.dumps(cs["space"], sort_keys=True).encode()).hexdigest())
     chash = spec_key(config)
     tf = TrialFile(run, b.key, chash, config, resume, read_band_trials, band_trial_header(ctx.F), band_trial_rows,
                    ctx.F, trials)
     done, todo = tf.done, tf.todo
     stats = {"model_sag_error": 0.0, "model_slope_error": 0.0, "lps": 0}
-    unit = 1e6 if cs["law"]["scale"] == "slope" else 1e3        # the CSV's drawn scale: µrad or µm
+    unit = 1.0                                                  # the CSV's drawn scale: in the class's unit
     label = f"band {b.lo:g}:{b.hi:g}"
     t_start = time.perf_counter()
 
@@ -111,14 +111,12 @@ def run_band_sampler(runner, ctx: RayContext, entry: dict, trials: int, seed: in
         "envelope_worst_pv_waves": st.get("worst_pv_waves"),
         "band_sampler": {
             "method": BAND_SAMPLER_VERSION, "block_trials": BLOCK,
-            "distribution": ("xi ~ N(0, I) over the class's whitened coordinates, scaled to "
-                             + ("a SlopeRMS s ~ U[S_lo, S_hi] over the map grid" if law["scale"] == "slope"
-                                else "a fixed sag RMS")
+            "distribution": (law["rule"]
                              + ("; piston uniform on the chord that keeps the error inside the envelope"
-                                if cls["piston_is_error"] and not cs["unbounded"] else "")),
+                                if cls.get("piston_is_error") and not cs["unbounded"] else "")),
             **law,
             "drawn_scale": quantiles(scale),
-            "drawn_scale_unit": "urad" if law["scale"] == "slope" else "um",
+            "drawn_scale_unit": law.get("unit"),
             "error_class": cls,
             "check_points": {"ray_hits": int(ctx.N), "map_grid": int(ctx.grid_x.size)},
             "accepted_when": ("always (unbounded band: any error of the class passes)" if cs["unbounded"] else

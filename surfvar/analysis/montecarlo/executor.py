@@ -42,7 +42,7 @@ def model_for(ctx: RayContext, spec: dict) -> OverlayModel:
                 from ..bands import Band
 
                 b = spec["band"]
-                model = envelope_model(ctx, spec["upper"], spec["lower"], Band(b["lo"], b["hi"], b["kind"]),
+                model = envelope_model(ctx, spec["upper"], spec["lower"], Band.from_dict(b),
                                        spec["key"])
             elif spec["kind"] == "band":
                 from .band import band_model

@@ -65,7 +65,7 @@ def band_entries(run: Path, summary: dict, selection: Sequence[str] | None) -> l
     kind = summary["inputs"].get("band_kind", "slope")
     entries = []
     for bd in summary.get("bands", []):
-        b = Band(float(bd["band"]["lo"]), float(bd["band"]["hi"]), bd["band"]["kind"])
+        b = Band.from_dict(bd["band"])
         entries.append((b, bd))
     if selection:
         want = []
