@@ -785,7 +785,7 @@ def field_grid(half_x: float, half_y: float, nx: int, ny: int, half: bool = Fals
     return FieldGrid(x, y, w / w.sum(), kind, f"{label}:{nx}x{ny}")
 
 
-_GRID = re.compile(r"^(grid|half):\s*(\d+)\s*[x×*]\s*(\d+)$")
+GRID_SPEC = re.compile(r"^(grid|half):\s*(\d+)\s*[x×*]\s*(\d+)$")
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _PAIR = re.compile(rf"^\s*({_NUM})\s*,\s*({_NUM})\s*$")
 
@@ -819,7 +819,7 @@ def parse_fields(spec: str | FieldGrid | None, system) -> FieldGrid:
         if not np.all(w >= 0) or w.sum() <= 0:
             w = np.ones_like(x)
         return FieldGrid(x, y, w / w.sum(), kind, "system")
-    m = _GRID.match(s.lower())
+    m = GRID_SPEC.match(s.lower())
     if m:
         hx = max(abs(f.x) for f in system.fields)
         hy = max(abs(f.y) for f in system.fields)

@@ -121,11 +121,17 @@ def test_unbounded_band_accepts_every_error_and_none_escapes(run, setup):
                                   _spec_for(run, UNBOUNDED))
     A, acc, scale = mc.sample_band(model, 1, bd["stream_tag"], 0)
     err = ErrorSurface.from_dict(bf["error_surface"]["basis"])
-    X, Y, mask = footprint_grid(setup)
-    _, gx, gy = err.design(X[mask], Y[mask])
-    slope = np.sqrt(np.mean((gx @ A.T) ** 2 + (gy @ A.T) ** 2, axis=0))      # Eq. 8 over the map grid
+    # the class's SlopeRMS: uniform over the band's own map grid (stored in the band file), of the
+    # error after its uniform least-squares piston and tilt fit — recomputed here from the grid
+    X, Y, mask = _band_grid(bf, err)
+    B, gx, gy = err.design(X[mask], Y[mask])
+    sag = B @ A.T
+    fit = np.linalg.lstsq(np.stack([np.ones(mask.sum()), X[mask], Y[mask]], axis=-1), sag, rcond=None)[0]
+    assert np.max(np.abs(fit)) < 1e-9 * np.max(np.abs(sag))          # drawn without piston or tilt
+    gxa, gya = gx @ A.T - fit[1], gy @ A.T - fit[2]
+    slope = np.sqrt(np.mean(gxa ** 2 + gya ** 2, axis=0)) * 1e6            # µrad
     np.testing.assert_allclose(slope, scale, rtol=1e-9)
-    np.testing.assert_allclose(scale * 1e6, s[:16], rtol=0, atol=0)
+    np.testing.assert_allclose(scale, s[:16], rtol=0, atol=0)
     px, py = ev.pupil.px, ev.pupil.py
     R = ev.R
     for i in (0, 7, 15):
@@ -351,25 +357,34 @@ def _spec_for(run, band):
             "class_setup": cs, "tag": 0}
 
 
-def test_frequency_band_scales_to_the_envelopes_mean_half_width(tmp_path, setup):
-    run = _analyze(tmp_path, ["2:4"], band_kind="frequency")
+def _band_grid(bf, err):
+    """The band's map grid and mask as stored in its band file (``space``)."""
+    from surfvar.analysis.guarantee.space import unpack_mask
+
+    sp = bf["space"]
+    n = int(sp["grid_n"])
+    g = np.linspace(-1.0, 1.0, n)
+    U, V = np.meshgrid(g, g)
+    fp = err.footprint
+    return fp.cx + fp.radius * U, fp.cy + fp.radius * V, unpack_mask(sp["mask"], n)
+
+
+def test_a_height_rms_band_draws_the_rms_and_only_its_frequencies(tmp_path, setup):
+    """``--class height-rms --frequency 2:4``: each drawn error's RMS height over the band's map
+    grid (uniform) is its drawn scale, uniform on the band, and only the terms of the frequency
+    band are drawn."""
+    run = _analyze(tmp_path, ["0.5:2"], error_class="height-rms", class_options={"frequency": [2.0, 4.0]})
     res = mc.montecarlo(run, trials=32, seed=8, jobs=1)
     bd = res.summary["bands"][0]
-    key = bd["key"]
-    _, bf = _band_file(run, key)
-    smp = bd["band_sampler"]
-    assert smp["scale"] == "rms" and smp["drawn_scale_unit"] == "um"
-    eu = ErrorSurface.from_dict(bf["error_surface"]["upper"])
-    el = ErrorSurface.from_dict(bf["error_surface"]["lower"])
-    X, Y, mask = footprint_grid(setup)
-    half = 0.5 * np.mean(eu.sag(X[mask], Y[mask]) - el.sag(X[mask], Y[mask])) * 1e3
-    assert smp["rms_um"] == pytest.approx(half, rel=1e-9)
-    # every trial's sag RMS over the analysis rays' nominal hits is that RMS
-    model = mc.executor.model_for(mc.build_context(off_axis_mirror(), 2, "system", PUPIL), _spec_for(run, "2:4"))
-    A, _, _ = mc.sample_band(model, 8, bd["stream_tag"], 0)
-    e = eu.with_coefficients(np.zeros(eu.n_coefficients))
-    sag = np.array([np.sqrt(np.mean(e.with_coefficients(a).sag(setup.x0, setup.y0) ** 2)) for a in A]) * 1e3
-    np.testing.assert_allclose(sag, half, rtol=1e-9)
-    # only the band's terms: frequencies inside [2, 4]
-    f = e.frequencies()
+    _, bf = _band_file(run, bd["key"])
+    model = mc.executor.model_for(mc.build_context(off_axis_mirror(), 2, "system", PUPIL), _spec_for(run, "0.5:2"))
+    A, _, scale = mc.sample_band(model, 8, bd["stream_tag"], 0)
+    assert np.all((scale >= 0.5) & (scale <= 2.0))
+    err = ErrorSurface.from_dict(bf["error_surface"]["basis"])
+    X, Y, mask = _band_grid(bf, err)
+    B = err.design(X[mask], Y[mask], derivatives=False)[0]
+    rms_nm = np.sqrt(np.mean((B @ A.T) ** 2, axis=0)) * 1e6
+    np.testing.assert_allclose(rms_nm, scale, rtol=1e-9)
+    f = err.frequencies()
     assert np.all(A[:, (f < 2 - 1e-12) | (f > 4 + 1e-12)] == 0.0)
+    assert np.any(A[:, (f >= 2) & (f <= 4)] != 0.0)

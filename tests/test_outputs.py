@@ -379,7 +379,8 @@ def test_an_undetermined_problem_is_refused_up_front(tmp_path):
 def test_ctrl_c_keeps_finished_bands_and_a_rerun_resumes_them(tmp_path):
     run = tmp_path / "run"
     # the guaranteed envelope (the default): its bands take seconds here, so the interrupt lands
-    # inside the second one (the paper's take 0.1 s and could all finish before it arrives)
+    # inside the second one (the paper's take 0.1 s and could all finish before it arrives); the
+    # bands are done steepest first (a gentler band starts from its container), so 3:4 is first
     args = ["analyze", "two-mirror", "--surface", "M2", "--threshold", "0.6", "--band", "0:0.5", "--band", "1:2",
             "--band", "3:4", *SMALL, "--no-figures", "-o", run]
     proc = subprocess.Popen(CLI + [str(a) for a in args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -390,7 +391,7 @@ def test_ctrl_c_keeps_finished_bands_and_a_rerun_resumes_them(tmp_path):
         # off a terminal every finished band is one line on stderr
         for line in proc.stderr:
             first.append(line)
-            if line.startswith("band 0:0.5 done"):
+            if line.startswith("band 3:4 done"):
                 break
             assert time.monotonic() - t0 < 240, first
         proc.send_signal(signal.SIGINT)
@@ -399,15 +400,15 @@ def test_ctrl_c_keeps_finished_bands_and_a_rerun_resumes_them(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, (proc.returncode, err)
-    m = re.search(r"interrupted: (\d) of 3 band\(s\) finished and kept in .*bands/ \(0:0\.5", err)
+    m = re.search(r"interrupted: (\d) of 3 band\(s\) finished and kept in .*bands/ \(3:4", err)
     assert m, err
     kept = sorted(p.name for p in (run / "bands").glob("*.yaml"))
-    assert len(kept) == int(m.group(1)) and "slope_0_0p5.yaml" in kept
+    assert len(kept) == int(m.group(1)) < 3 and "slope_3_4.yaml" in kept
     assert not (run / "summary.yaml").exists() and "Traceback" not in err
     r = run_cli(args, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert f"resumed {len(kept)} band(s)" in r.stderr
-    assert "band 0:0.5: resumed" in r.stderr
+    assert "band 3:4: resumed" in r.stderr
     done = [ln for ln in r.stderr.splitlines() if re.match(r"band \S+ done in ", ln)]
     assert len(done) == 3 - len(kept)
 

@@ -27,7 +27,7 @@ from .rundir import RunDir, system_hash
 __all__ = ["ENVELOPES", "analyze", "BandResult", "AnalysisResult", "footprint_grid", "grid_slope_rms",
            "envelope_bound", "check_determined", "band_warnings", "apply_trust"]
 
-GUARANTEE_RTOL = 1e-2   # a guaranteed band is flagged when its real-ray worst case exceeds W by more than this share
+GUARANTEE_RTOL = 1e-9   # a guaranteed band is flagged when its real-ray worst case exceeds W (by more than rounding)
 GUARANTEE_VERSION = "guarantee/2"   # the real-ray guarantee (margins, check rays, uniform basis, classes)
 ENVELOPES = ("guaranteed", "paper")
 
@@ -501,6 +501,8 @@ def _guaranteed_band(grun, setup: Setup, b: Band, threshold: float, cls_plugin, 
                      progress, containing):
     """One band's guaranteed envelope (:mod:`.guarantee`): maps, numbers and the worst errors.
     Returns (BandResult, band dict, (au, al) or None)."""
+    from .guarantee.space import pack_mask
+
     t0 = time.perf_counter()
     if progress:
         progress(b.label, 0, float("nan"))
@@ -551,7 +553,9 @@ def _guaranteed_band(grun, setup: Setup, b: Band, threshold: float, cls_plugin, 
                                        and np.any(np.isfinite(g.class_upper)) else None),
         "constant_tolerance_t0_um": (g.t0 * 1e3 if math.isfinite(g.t0) else None),
         "scale_sigma": g.sigma,
-        "threshold_prime_waves": None,
+        "threshold_prime_waves": g.target,
+        "real_excess_waves": float(g.real_excess),
+        "worst_pv_is_real_rays": bool(worst),
         "margin_waves": 0.0,
         "margin_max_waves": g.margins_max,
         "slope_star_urad": None,
@@ -599,7 +603,7 @@ def _guaranteed_band(grun, setup: Setup, b: Band, threshold: float, cls_plugin, 
                             "first_order_waves": float(w.first_order_waves),
                             "certified_waves": float(bound[w.field]), "steps": int(w.steps)} for w in worst],
           "search": g.history, "error_surface": error_surface or {"basis": sp.err.to_dict()},
-          "space": {"grid_n": int(X.shape[0]), "mask": _pack_mask(mask), "spacing_mm": float(sp.spacing),
+          "space": {"grid_n": int(X.shape[0]), "mask": pack_mask(mask), "spacing_mm": float(sp.spacing),
                     "alignment": grun.alignment}}
     apply_trust(bd, threshold)
     bd["_map_csv"] = map_csv
@@ -607,21 +611,6 @@ def _guaranteed_band(grun, setup: Setup, b: Band, threshold: float, cls_plugin, 
     br = BandResult(b, None, None, None if env is None else g.au[0], None if env is None else g.al[0], False, stats,
                     sides, fwd, map_csv, time.perf_counter() - t0)
     return br, bd, env
-
-
-def _pack_mask(mask: np.ndarray) -> str:
-    """A boolean grid mask as base64 of its packed bits (row-major)."""
-    import base64
-
-    return base64.b64encode(np.packbits(np.asarray(mask, bool).ravel()).tobytes()).decode("ascii")
-
-
-def unpack_mask(text: str, n: int) -> np.ndarray:
-    """Inverse of :func:`_pack_mask` for an n×n grid."""
-    import base64
-
-    bits = np.unpackbits(np.frombuffer(base64.b64decode(text), dtype=np.uint8))[: n * n]
-    return bits.astype(bool).reshape(n, n)
 
 
 def _plugin_info(group: str, name: str) -> dict:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .certify import _Inner, _whitened_rows
+from .certify import InnerProblem, whitened_rows
 from .rays import trace_field
 from .tilt import best_tilt
 
@@ -114,7 +114,7 @@ def search_field(model, au: list, al: list, f: int, starts: list, steps: int = A
     coefficient vectors per surface)."""
     cr = model.cr
     sl = cr.rays_of(f)
-    inners = [_Inner(s, u, l, 1.0) for s, u, l in zip(model.surfaces, au, al)]
+    inners = [InnerProblem(s, u, l, 1.0) for s, u, l in zip(model.surfaces, au, al)]
     best = None
     for start in starts:
         cur = admissible(model, [np.array(a, float) for a in start], au, al)

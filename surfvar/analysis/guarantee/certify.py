@@ -161,7 +161,7 @@ def _pair_bounds(model, gi, gj, dT, cb, u1s, l1s, sigma):
         L, S = s.cls.ellipsoid()
         if s.cls.uncapped.size or math.isinf(S):
             finite_cls = False
-        Pw, _ = _whitened_rows(s, rows)
+        Pw, _ = whitened_rows(s, rows)
         pi, pj = Pw[li], Pw[lj]
         g_i, g_j = s.g[gi], s.g[gj]
         if finite_cls:
@@ -185,7 +185,7 @@ def _pair_bounds(model, gi, gj, dT, cb, u1s, l1s, sigma):
     return best
 
 
-def _whitened_rows(s, rows):
+def whitened_rows(s, rows):
     """Per surface: sag of the class's whitened coordinates at the rays ``rows`` (len, q) and of
     its uncapped columns (len, u)."""
     L, _ = s.cls.ellipsoid()
@@ -193,7 +193,7 @@ def _whitened_rows(s, rows):
     return Br[:, s.cls.terms] @ L, Br[:, s.cls.uncapped]
 
 
-class _Inner:
+class InnerProblem:
     """The inner problems of one surface for one envelope: grid rows (a subset), class cuts."""
 
     def __init__(self, s, u1, l1, sigma):
@@ -270,7 +270,7 @@ def certify(model, au1: list, al1: list, sigma: float, threshold: float, budget:
 
     def inners():
         if ctx["inners"] is None:
-            ctx["inners"] = [_Inner(s, u, l, sigma) for s, u, l in zip(model.surfaces, au1, al1)]
+            ctx["inners"] = [InnerProblem(s, u, l, sigma) for s, u, l in zip(model.surfaces, au1, al1)]
         return ctx["inners"]
 
     if not want_primal and priority_pairs:
@@ -280,7 +280,7 @@ def certify(model, au1: list, al1: list, sigma: float, threshold: float, budget:
                 continue
             tot_b = 0.0
             for s, inn in zip(model.surfaces, inners()):
-                Pw, Aw = _whitened_rows(s, np.array([i, j]))
+                Pw, Aw = whitened_rows(s, np.array([i, j]))
                 rb, _, _ = inn.maximize(s.g[i] * Pw[0] - s.g[j] * Pw[1], s.g[i] * Aw[0] - s.g[j] * Aw[1],
                                         np.array([i, j]))
                 tot_b += rb
@@ -348,7 +348,7 @@ def _fixed_field(model, f, hi, lo, level, u1s, l1s, sigma, budget, keep, want_pr
         i, j = int(gi[q]), int(gj[q])
         tot_b, tot_v, coefs = 0.0, 0.0, []
         for s, inn in zip(model.surfaces, inners()):
-            Pw, Aw = _whitened_rows(s, np.array([i, j]))
+            Pw, Aw = whitened_rows(s, np.array([i, j]))
             rb, rv, co = inn.maximize(s.g[i] * Pw[0] - s.g[j] * Pw[1], s.g[i] * Aw[0] - s.g[j] * Aw[1],
                                       np.array([i, j]))
             tot_b += rb
@@ -469,7 +469,7 @@ def class_alone(model, threshold: float, exact: bool = True):
         C = model.T0[rows] - model.down[rows]
         Cs = []
         for s in model.surfaces:
-            Pw, _ = _whitened_rows(s, rows)
+            Pw, _ = whitened_rows(s, rows)
             Cs.append(s.cls.ellipsoid()[1] * (s.g[rows][:, None] * Pw))
         groups = _clusters(cr.px[rows], cr.py[rows])
         v, i, j, up = _field_class_max(A, C, Cs, groups, level)
@@ -526,7 +526,7 @@ def tighten(model, au: list, al: list, f: int, max_solves: int = 16, start_pairs
     full_l = [s.B @ a for s, a in zip(model.surfaces, al)]
     best = _pair_bounds(model, gi, gj, dT, cb, full_u, full_l, 1.0)
     order = np.argsort(-best, kind="stable")
-    inners = [_Inner(s, u, l, 1.0) for s, u, l in zip(model.surfaces, au, al)]
+    inners = [InnerProblem(s, u, l, 1.0) for s, u, l in zip(model.surfaces, au, al)]
     solved, primal = {}, {}
     top_inner = -math.inf
     n = 0
@@ -540,7 +540,7 @@ def tighten(model, au: list, al: list, f: int, max_solves: int = 16, start_pairs
         i, j = int(gi[q]), int(gj[q])
         tot_b, tot_v, coefs = 0.0, 0.0, []
         for s, inn in zip(model.surfaces, inners):
-            Pw, Aw = _whitened_rows(s, np.array([i, j]))
+            Pw, Aw = whitened_rows(s, np.array([i, j]))
             rb, rv, co = inn.maximize(s.g[i] * Pw[0] - s.g[j] * Pw[1], s.g[i] * Aw[0] - s.g[j] * Aw[1],
                                       np.array([i, j]))
             tot_b += rb
@@ -581,7 +581,7 @@ def _tilt_rows(model, f):
     M = np.linalg.solve(A.T @ (A * w[:, None]), (A * w[:, None]).T)        # (3, R)
     out = []
     for s in model.surfaces:
-        Pw, Aw = _whitened_rows(s, rows)
+        Pw, Aw = whitened_rows(s, rows)
         c = s.g[rows][:, None] * Pw
         cu = s.g[rows][:, None] * Aw
         out.append((c - A @ (M @ c), cu - A @ (M @ cu) if cu.size else cu))
@@ -654,7 +654,7 @@ def lsq_field(model, au: list, al: list, sigma: float, f: int, threshold: float,
     if above > budget * (4 if tight else 1):
         return False, math.inf, [], {}
     if inners is None:
-        inners = [_Inner(s, u, l, sigma) for s, u, l in zip(model.surfaces, au, al)]
+        inners = [InnerProblem(s, u, l, sigma) for s, u, l in zip(model.surfaces, au, al)]
     cap = budget * (4 if tight else 1)
     top, nxt = -math.inf, -math.inf
     pairs, primal = [], {}

@@ -43,7 +43,7 @@ LP_INSIDE = 1e-6          # the pointwise LP aims at W·(1 − this)
 ENVELOPE_TERMS = 45       # envelope maps: the first 45 columns of the uniform basis (Zernike n ≤ 8) by default
 ADVERSARY_WINDOW = 0.05   # waves: fields whose certified bound is within this of W are searched with real rays
 ADVERSARY_FIELDS = 4      # at most this many fields searched per band (the ones with the largest bounds)
-REAL_RAY_TOL = 1e-3       # relative excess of the real-ray worst case over W accepted before tightening
+REAL_RAY_ROUNDS = 3       # real-ray search rounds: an excess over W lowers the target by it and the band is found again
 
 
 @dataclass
@@ -66,7 +66,8 @@ class BandGuarantee:
     history: list = field(default_factory=list)
     class_upper: np.ndarray | None = None     # (F,) waves: upper bound of the class alone where cut short
     worst: list = field(default_factory=list)  # adversary.WorstError per searched field
-    target: float | None = None               # the W the certificate aimed at (W less any real-ray margin)
+    target: float | None = None               # the W the certificate aimed at (W less any real-ray excess)
+    real_excess: float = 0.0                  # waves: the real-ray worst above W left after the real-ray loop
     seconds: dict = field(default_factory=dict)
 
 
@@ -149,24 +150,43 @@ class GuaranteeRun:
         """The guaranteed envelope of one band (its classes bound per surface). ``containing``:
         the envelope ``(au, al)`` of a band whose class contains this one's (certified for a larger
         class, so for this one too): the wider of it and this band's own is the answer, so a band
-        nested in a steeper one is never narrower."""
+        nested in a steeper one is never narrower.
+
+        The real-ray loop: when the adversarial search finds an error inside the envelope whose
+        real-ray PV exceeds W (the margins were not enough), the certificate's target is lowered
+        by that excess (and a little more) and the band is found again, at most
+        :data:`REAL_RAY_ROUNDS` times; ``target`` of the result is the W the certificate aimed at,
+        ``real_excess`` what is left (> 0: the band is not trusted)."""
+        target = float(threshold)
+        for rnd in range(REAL_RAY_ROUNDS):
+            r = self._band(classes, threshold, target, containing if rnd == 0 else None, progress)
+            real = max((w.pv_waves for w in r.worst), default=-math.inf)
+            r.real_excess = max(real - threshold, 0.0) if math.isfinite(real) else 0.0
+            if r.real_excess <= 0.0 or not r.exists or r.unbounded:
+                return r
+            target = target - r.real_excess - 1e-4 * threshold
+        return r
+
+    def _band(self, classes: list, threshold: float, target: float, containing, progress) -> BandGuarantee:
+        """One pass of :meth:`band`: certified against ``target`` (≤ W), searched against W."""
         secs: dict = {}
         t = time.perf_counter()
         model = self.model(classes)
         secs["model"] = time.perf_counter() - t
         F = model.F
         margins_max = float(np.max(model.up + model.down) / model.lam)
-        if np.any(model.pvm > threshold):
+        if np.any(model.pvm > target):
             return BandGuarantee(classes, False, False, None, None, None, model.pvm.copy(), np.full(F, math.nan), [],
                                  {}, math.nan, margins_max, float(model.pvm.max()), seconds=secs)
         t = time.perf_counter()
-        quick, _, _ = class_alone(model, threshold, exact=False)
-        unbounded = bool(np.all(quick[np.isfinite(quick)] <= threshold)) and np.all(np.isfinite(quick))
+        quick, _, _ = class_alone(model, target, exact=False)
+        # -inf: a field with no pair above W; +inf: an uncapped class; NaN: not searched (a field above)
+        unbounded = bool(np.all(quick <= target))
         # the class's own worst case for the report: exact when the band is unbounded, else the best
         # pair found by a bounded search and an upper bound
-        cw, cpairs, cw_up = class_alone(model, threshold, exact=True)
+        cw, cpairs, cw_up = class_alone(model, target, exact=True)
         secs["class_alone"] = time.perf_counter() - t
-        t0 = nominal_room(model, threshold)
+        t0 = nominal_room(model, target)
         if unbounded:
             return BandGuarantee(classes, True, True, None, None, None, cw.copy(), cw.copy(),
                                  [[(float(cw[f]), *cpairs[f])] if cpairs[f] else [] for f in range(F)], {}, t0,
@@ -177,7 +197,7 @@ class GuaranteeRun:
         floors = [t0 * w * (1.0 - 1e-6) for w in self.weights]
         # the programme's rows hold to HiGHS's tolerance and the coefficients are rounded below:
         # aim just inside W
-        au1, al1, _ = self.lp.solve(model, threshold * (1.0 - LP_INSIDE), floors)
+        au1, al1, _ = self.lp.solve(model, target * (1.0 - LP_INSIDE), floors)
         au1 = [np.round(a * 1e3 / QUANTUM_UM) * QUANTUM_UM * 1e-3 for a in au1]
         al1 = [np.round(a * 1e3 / QUANTUM_UM) * QUANTUM_UM * 1e-3 for a in al1]
         secs["lp"] = time.perf_counter() - t
@@ -187,7 +207,7 @@ class GuaranteeRun:
 
         def cert(k):
             sigma = 2.0 ** (k / SIGMA_STEPS)
-            c = certify(model, au1, al1, sigma, threshold, priority=self.priority, priority_pairs=failing)
+            c = certify(model, au1, al1, sigma, target, priority=self.priority, priority_pairs=failing)
             if not c.ok and c.failed_field is not None:
                 self.priority = [c.failed_field] + [f for f in self.priority if f != c.failed_field][:7]
             if not c.ok and c.failed_pair is not None and c.failed_pair not in failing:
@@ -236,18 +256,18 @@ class GuaranteeRun:
                 _width([sigma * a for a in au1], [sigma * a for a in al1], self.weights):
             au1, al1, sigma = list(containing[0]), list(containing[1]), 1.0
             hist.append({"containing_band": True})
-        final = certify(model, au1, al1, sigma, threshold, want_primal=True)
+        final = certify(model, au1, al1, sigma, target, want_primal=True)
         if not final.ok:
             raise AnalysisError(f"the envelope certified at σ = {sigma:.4g} failed its final check ({final.reason})")
         secs["certificate"] = time.perf_counter() - t
         au = [sigma * a for a in au1]
         al = [sigma * a for a in al1]
         t = time.perf_counter()
-        worst = self.search(model, au, al, final, threshold)
+        worst = self.search(model, au, al, final, target)
         secs["real_rays"] = time.perf_counter() - t
         return BandGuarantee(classes, False, True, au, al, sigma, final.bound, cw, final.pairs, final.primal, t0,
                              margins_max, history=hist, seconds=secs, class_upper=cw_up, worst=worst,
-                             target=threshold)
+                             target=target)
 
     def search(self, model, au, al, cert, threshold):
         """The adversarial real-ray search (:mod:`.adversary`) of the fields whose certified bound is

@@ -3,8 +3,9 @@
 The *check set* is the analysis's own rays and more: every analysis field with a pupil twice as
 dense in rings and in angles (it contains the analysis pupil), and the fields half-way between
 the analysis fields (``grid:NXxNY`` → the points of ``grid:(2NX−1)x(2NY−1)`` not already there)
-with the analysis pupil. The guarantee's constraints hold at every ray of it; between them the
-coverage margin of :mod:`.coverage` takes over (docs/guaranteed-envelope.md, "Every ray").
+with the analysis pupil. The guarantee's constraints hold at every ray of it; rays between them are covered by
+test (the worst errors re-traced on an independent denser set), see docs/guaranteed-envelope.md,
+"Every ray".
 
 Per ray and analysed surface the nominal trace gives the hit (local x, y), the Fermat factor
 ``g = (n_in d_in − n_out d_out)·ẑ`` (the OPL changes by ``g·e`` for a sag change e at the hit, to
@@ -35,6 +36,9 @@ SLOPE_PROBES = (2.0e-4, 6.0e-4)
 SLOPE_DIRECTIONS = 8
 #: safety factor on the fitted non-linear part of the slope response
 SLOPE_SAFETY = 1.25
+#: mm: the tracer's own rounding of an OPL (double precision over ~1 m of path, a few hundred
+#: operations), added to every margin so a margin is never below what the trace can resolve
+OPL_ROUNDING = 1e-11
 
 
 @dataclass
@@ -62,8 +66,8 @@ class SurfaceRays:
         mid, rad = 0.5 * (h11 + h22), np.sqrt(0.25 * (h11 - h22) ** 2 + h12 * h12)
         lmax, lmin = mid + rad, mid - rad
         nonlin = SLOPE_SAFETY * (self.cubic * s ** 3 + self.resid * np.minimum(1.0, (s / self.probe_max) ** 2))
-        up = a * s + SLOPE_SAFETY * np.maximum(lmax, 0.0) * s * s + nonlin
-        down = a * s + SLOPE_SAFETY * np.maximum(-lmin, 0.0) * s * s + nonlin
+        up = a * s + SLOPE_SAFETY * np.maximum(lmax, 0.0) * s * s + nonlin + OPL_ROUNDING
+        down = a * s + SLOPE_SAFETY * np.maximum(-lmin, 0.0) * s * s + nonlin + OPL_ROUNDING
         return up, down
 
 
@@ -150,7 +154,7 @@ def mid_fields(spec: str, fields) -> tuple[np.ndarray, np.ndarray]:
     from ... import sampling
 
     s = str(getattr(fields, "spec", spec)).strip().lower()
-    m = sampling._GRID.match(s) if hasattr(sampling, "_GRID") else None
+    m = sampling.GRID_SPEC.match(s)
     if m is None:
         return np.zeros(0), np.zeros(0)
     nx, ny = int(m.group(2)), int(m.group(3))

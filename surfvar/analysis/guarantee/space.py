@@ -116,8 +116,6 @@ def footprint_space(basis, footprint: Footprint, cr, si: int, alignment: str, op
 def band_space(band_file: dict, options=None):
     """``(ClassSpace, (X, Y, mask))`` of a guaranteed band file (its ``error_surface`` and
     ``space``): the space the band's class was bound in, rebuilt bit for bit."""
-    from ..tolerance import unpack_mask
-
     es = band_file["error_surface"]
     err = ErrorSurface.from_dict(es["upper"] if "upper" in es else es["basis"])
     err = err.with_coefficients(np.zeros(err.n_coefficients))
@@ -129,3 +127,18 @@ def band_space(band_file: dict, options=None):
     X, Y = fp.cx + fp.radius * U, fp.cy + fp.radius * V
     mask = unpack_mask(sp["mask"], n)
     return grid_space(err, X, Y, mask, sp["alignment"], options), (X, Y, mask)
+
+
+def pack_mask(mask: np.ndarray) -> str:
+    """A boolean grid mask as base64 of its packed bits (row-major)."""
+    import base64
+
+    return base64.b64encode(np.packbits(np.asarray(mask, bool).ravel()).tobytes()).decode("ascii")
+
+
+def unpack_mask(text: str, n: int) -> np.ndarray:
+    """Inverse of :func:`pack_mask` for an n×n grid."""
+    import base64
+
+    bits = np.unpackbits(np.frombuffer(base64.b64decode(text), dtype=np.uint8))[: n * n]
+    return bits.astype(bool).reshape(n, n)

@@ -71,7 +71,8 @@ def band_entries(run: Path, summary: dict, selection: Sequence[str] | None) -> l
         want = []
         for text in selection:
             b = parse_band(text, kind)
-            hit = [e for e in entries if e[0].key == b.key]
+            # by its range (the run's bands carry their class; the key names it)
+            hit = [e for e in entries if e[0].key == b.key or (e[0].lo == b.lo and e[0].hi == b.hi)]
             if not hit:
                 avail = ", ".join(f"{e[0].lo:g}:{e[0].hi:g}" for e in entries) or "none"
                 raise InputError(f"{run}: band {text!r} ({kind}) is not in the run; bands analyzed: {avail}")
