@@ -15,12 +15,22 @@ Layout (all files written atomically)::
     RUN_DIR/montecarlo/traditional_trials.csv       the traditional trials at σ_90
     RUN_DIR/montecarlo/traditional_evaluations.csv  every σ evaluated (reused on resume)
     RUN_DIR/montecarlo/traditional_state.yaml
-    RUN_DIR/figures/*.png                      figures (analyze, montecarlo and report write them)
+    RUN_DIR/figures/*.png                      figures (analyze, montecarlo and report write them; names:
+                                               SYSTEM_FIGURES, BAND_FIGURES, MONTECARLO_FIGURES, RUN_FIGURES)
     RUN_DIR/report.html                        the report page of ``surfvar report``
 
 ``<key>`` is a band's :attr:`~surfvar.analysis.bands.Band.key` (``slope_0_2``, ...). A prescribed-
 wavefront run (``surfvar invert -o DIR``) is another kind of directory: ``invert.yaml`` and
 ``invert_maps.csv``.
+
+One run per folder: a folder holds the files of one analysis (one inputs hash and band list). When
+``surfvar analyze`` writes into a folder that held another run, :meth:`RunDir.stale_files` names
+every file of this schema that does not belong to the new one (bands, maps, forward checks and
+figures of bands it does not have; with other inputs also the finished bands of those inputs, the
+Monte Carlo and its figures), and the analysis removes them after writing its own. Files that are
+not of the schema (a user's notes) are never touched. ``bands/`` keeps, as a resume cache, the
+finished bands of the *same* inputs that the current band list leaves out (summary.yaml lists the
+run's bands; ``surfvar report`` reads only those).
 
 Names taken from a prescription (its Zemax ``NAME`` or CODE V ``TITLE``) become folder and file
 names only through :func:`safe_name`, the one place that turns text into a path component:
@@ -37,7 +47,7 @@ from pathlib import Path
 from ..errors import InputError
 
 __all__ = ["RunDir", "system_hash", "safe_name", "default_run_dir", "SUMMARY", "MONTECARLO_YAML", "REPORT",
-           "INVERT_YAML", "INVERT_MAPS"]
+           "INVERT_YAML", "INVERT_MAPS", "SYSTEM_FIGURES", "BAND_FIGURES", "MONTECARLO_FIGURES", "RUN_FIGURES"]
 
 SUMMARY = "summary.yaml"
 BANDS = "bands"
@@ -51,6 +61,16 @@ MONTECARLO = "montecarlo"
 TRADITIONAL = "traditional"
 INVERT_YAML = "invert.yaml"
 INVERT_MAPS = "invert_maps.csv"
+
+#: figures of the run's system (drawn by ``surfvar report`` whatever the bands)
+SYSTEM_FIGURES = ("layout", "footprint", "nominal_field_rms", "sense")
+#: figures of one band (``{key}``: its Band.key)
+BAND_FIGURES = ("variation_{key}", "zernike_{key}", "forward_{key}")
+#: the Monte Carlo's figures of one band
+MONTECARLO_FIGURES = ("{key}_trials", "{key}_vs_traditional")
+#: figures of the whole run
+RUN_FIGURES = ("sweep", "traditional_trials")
+_KEY = r"(?:slope|frequency)_[0-9p.e+-]+_(?:[0-9p.e+-]+|inf)"
 
 
 #: Longest name :func:`safe_name` returns (room for suffixes within common 255-byte limits).
@@ -214,6 +234,96 @@ class RunDir:
     @property
     def report(self) -> Path:
         return self.root / REPORT
+
+    # --- one run per folder ------------------------------------------------------------------
+    def band_figures(self, key: str) -> list[Path]:
+        """The figures of one band (:data:`BAND_FIGURES`, :data:`MONTECARLO_FIGURES`)."""
+        return [self.figure(n.format(key=key)) for n in BAND_FIGURES + MONTECARLO_FIGURES]
+
+    def schema_figures(self) -> list[Path]:
+        """Every PNG in ``figures/`` whose name is one of the schema's (system, band, Monte Carlo or
+        run figures); other PNGs a user put there are not listed."""
+        import re
+
+        names = [re.escape(n) for n in SYSTEM_FIGURES + RUN_FIGURES]
+        names += [re.escape(n).replace(re.escape("{key}"), _KEY) for n in BAND_FIGURES + MONTECARLO_FIGURES]
+        pat = re.compile("(?:" + "|".join(names) + r")\.png")
+        return sorted(p for p in self.figures.glob("*.png") if pat.fullmatch(p.name))
+
+    def montecarlo_files(self) -> list[Path]:
+        """montecarlo.yaml, every trial CSV, state and evaluation file of ``montecarlo/``, and the
+        Monte Carlo figures (those that exist)."""
+        import re
+
+        out = [self.montecarlo_yaml] if self.montecarlo_yaml.is_file() else []
+        pat = re.compile(rf"(?:{_KEY}|{TRADITIONAL})_(?:trials\.csv|state\.yaml)|{TRADITIONAL}_evaluations\.csv")
+        if self.montecarlo.is_dir():
+            out += sorted(p for p in self.montecarlo.iterdir() if p.is_file() and pat.fullmatch(p.name))
+        mc_fig = re.compile(rf"(?:{_KEY}_(?:trials|vs_{TRADITIONAL})|{TRADITIONAL}_trials)\.png")
+        out += [p for p in self.schema_figures() if mc_fig.fullmatch(p.name)]
+        return out
+
+    def recorded_inputs_hash(self) -> str | None:
+        """The inputs hash of the analysis that summary.yaml holds now (None: no readable summary)."""
+        try:
+            s = self.read_summary()
+        except InputError:
+            return None
+        return ((s or {}).get("provenance") or {}).get("inputs_hash") if isinstance(s, dict) else None
+
+    def stale_files(self, keys, inputs_hash: str, previous_hash: str | None = None) -> list[Path]:
+        """The files of the schema that do not belong to the run of band ``keys`` and
+        ``inputs_hash`` (what :func:`surfvar.analysis.tolerance.analyze` removes after writing).
+
+        * ``bands/<k>.yaml`` of other inputs (or unreadable); those of the same inputs stay (resume cache);
+        * ``maps/``, ``forward/`` and band figures of keys not in ``keys``;
+        * ``sweep.png`` when the run has one band (the report draws it for two or more);
+        * with other inputs than ``previous_hash`` (the summary.yaml found before writing) or a
+          montecarlo.yaml made for other inputs: the Monte Carlo (montecarlo.yaml, ``montecarlo/``,
+          its figures) and every figure (the report redraws the current run's).
+        """
+        import yaml
+
+        keys = set(keys)
+        out: list[Path] = []
+        bdir = self.root / BANDS
+        if bdir.is_dir():
+            for p in sorted(bdir.glob("*.yaml")):
+                if not re.fullmatch(_KEY, p.stem):
+                    continue
+                try:
+                    h = (yaml.safe_load(p.read_text(encoding="utf-8")) or {}).get("inputs_hash")
+                except (OSError, yaml.YAMLError, AttributeError):
+                    h = None
+                if h != inputs_hash:
+                    out.append(p)
+        for sub in (MAPS, FORWARD):
+            d = self.root / sub
+            if d.is_dir():
+                out += sorted(p for p in d.glob("*.csv") if re.fullmatch(_KEY, p.stem) and p.stem not in keys)
+        figs = self.schema_figures()
+        other_run = previous_hash is not None and previous_hash != inputs_hash
+        mc_hash = None
+        if self.montecarlo_yaml.is_file():
+            try:
+                mc_hash = (yaml.safe_load(self.montecarlo_yaml.read_text(encoding="utf-8")) or {}).get(
+                    "analysis_inputs_hash")
+            except (OSError, yaml.YAMLError, AttributeError):
+                mc_hash = "unreadable"
+        if other_run or (mc_hash is not None and mc_hash != inputs_hash):
+            out += self.montecarlo_files()
+        if other_run:
+            out += figs
+        else:
+            mine = {p for k in keys for p in self.band_figures(k)}
+            for p in figs:
+                m = re.fullmatch(rf"(?:variation_|zernike_|forward_)?({_KEY})(?:_trials|_vs_{TRADITIONAL})?", p.stem)
+                if m and p not in mine:
+                    out.append(p)
+            if len(keys) < 2 and self.sweep_figure.is_file():
+                out.append(self.sweep_figure)
+        seen: set = set()
+        return [p for p in out if not (p in seen or seen.add(p))]
 
     # --- a prescribed-wavefront run ----------------------------------------------------------
     @property

@@ -102,20 +102,32 @@ def band_warnings(band: dict, sides: dict, threshold: float, stats: dict | None 
     ``forward_max_pv_waves`` (when the forward check ran). A side whose Eq. 8 SlopeRMS ends
     outside a slope band (beyond SLOPE_RTOL of the edge plus SLOPE_ATOL_URAD), or whose band
     surface, traced the normal way, has a field PV above W, breaks the bounds it was solved for.
-    A guaranteed envelope (``stats.envelope == "guaranteed"``) breaks its promise when the worst
-    error found, traced with real rays, exceeds W by more than GUARANTEE_RTOL.
+    A paper envelope whose first-order worst case (``stats.envelope_worst_pv_waves``: a surface
+    between the two maps) exceeds W promises nothing about the surfaces inside it. A guaranteed
+    envelope (``stats.envelope == "guaranteed"``) breaks its promise when the worst error found,
+    traced with real rays, exceeds W by more than GUARANTEE_RTOL; a band for which no envelope
+    exists (``envelope_exists: false``: the nominal alone is above W) allows nothing.
     """
     out = []
     if stats is not None and stats.get("envelope") == "guaranteed":
         pv = stats.get("worst_pv_waves")
         if stats.get("envelope_exists") is False:
-            return out          # a result (no envelope exists), stated in its own keys
+            w_min = stats.get("smallest_threshold_waves")
+            out.append(f"no envelope: the nominal system alone reaches {_fmt4(w_min)} λ PV on the "
+                       f"{stats.get('reference', 'fixed')} reference, above W = {threshold:g} λ, so no error of the band "
+                       f"can be allowed; the smallest W for which an envelope exists is {_fmt4(w_min)} λ")
+            return out
         if pv is None or not math.isfinite(pv):
             out.append("worst case: rays are lost for the worst error found (the envelope cannot be checked)")
         elif pv > threshold * (1 + GUARANTEE_RTOL):
             out.append(f"worst case: the worst error found reaches {pv:.4f} λ with real rays, above W = {threshold:g} λ")
         return out
     lo, hi, kind = float(band["lo"]), float(band["hi"]), band.get("kind", "slope")
+    env_pv = (stats or {}).get("envelope_worst_pv_waves")
+    if env_pv is not None and math.isfinite(env_pv) and env_pv > threshold:
+        out.append(f"envelope: a surface lying between the upper and lower maps can reach {env_pv:.4f} λ PV (first "
+                   f"order, fixed reference spheres), above W = {threshold:g} λ: the paper's least-squares envelope "
+                   "is not a guarantee (--envelope guaranteed gives one)")
     for side in ("upper", "lower"):
         d = sides.get(side) or {}
         s = d.get("slope_rms_eq8_urad")
@@ -131,6 +143,10 @@ def band_warnings(band: dict, sides: dict, threshold: float, stats: dict | None 
         elif pv is not None and not math.isfinite(pv):
             out.append(f"{side}: forward max PV is not finite (rays lost in the forward check)")
     return out
+
+
+def _fmt4(v) -> str:
+    return "?" if v is None or not math.isfinite(v) else f"{v:.4f}"
 
 
 def apply_trust(bd: dict, threshold: float) -> dict:
@@ -183,6 +199,7 @@ class AnalysisResult:
     summary: dict
     bands: list
     run_dir: Path | None = None
+    removed: list = None       # files of an earlier, other run that this one replaced (RunDir.stale_files)
 
 
 def _side_dict(side: SideResult, err, setup: Setup, X, Y, mask) -> dict:
@@ -205,7 +222,9 @@ def _variation_stats(X, Y, mask, up, lo) -> dict:
     xs, ys = X[mask], Y[mask]
     i_max, i_min = int(np.argmax(var)), int(np.argmin(var))
     neg = var < 0
-    return {
+    from .readout import width_keys
+
+    return width_keys({
         "variation_rms_um": float(np.sqrt(np.mean(var ** 2))),
         "variation_mean_um": float(np.mean(var)),
         "variation_pv_um": float(var.max() - var.min()),
@@ -215,7 +234,7 @@ def _variation_stats(X, Y, mask, up, lo) -> dict:
         "upper_rms_um": float(np.sqrt(np.mean((up[mask] * 1e3) ** 2))),
         "lower_rms_um": float(np.sqrt(np.mean((lo[mask] * 1e3) ** 2))),
         "grid_points": int(mask.sum()),
-    }
+    })
 
 
 def envelope_bound(setup: Setup, T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
@@ -363,8 +382,7 @@ def analyze(system, surface, threshold: float, bands: Sequence[str | Band], band
     for b in band_objs:
         cached = _load_band(run, b, ihash) if (run is not None and resume) else None
         if cached is not None:
-            if "trusted" not in cached.get("stats", {}):
-                apply_trust(cached, threshold)   # a band saved before the trust checks existed
+            apply_trust(cached, threshold)   # the checks of this version (a band saved by an earlier one)
             band_dicts.append(cached)
             if progress:
                 progress(f"{b.label} (resumed)", -1, float("nan"))
@@ -398,11 +416,39 @@ def analyze(system, surface, threshold: float, bands: Sequence[str | Band], band
         },
         "footprint": setup.footprint.to_dict(),
         "nominal_pv_waves": {"max": float(nominal_pv.max()), "mean": float(nominal_pv.mean())},
+        **_nominal_by_reference(setup, nominal_pv, envelope, alignment),
         "bands": [{k2: v for k2, v in bd.items() if not k2.startswith("_")} for bd in band_dicts],
     }
-    if run is not None:
-        _write_run(run, summary, band_dicts)
-    return AnalysisResult(summary, band_dicts, run)
+    from .readout import surface_sense
+
+    # what a + or − sag change means as material on this surface (readout.surface_sense)
+    summary["surface_sense"] = surface_sense(setup)
+    removed = _write_run(run, summary, band_dicts) if run is not None else []
+    return AnalysisResult(summary, band_dicts, run, removed)
+
+
+def _nominal_by_reference(setup: Setup, nominal_pv: np.ndarray, envelope: str, alignment: str) -> dict:
+    """The nominal PV per field on every reference a band of this run states its PV on:
+    ``{"nominal_pv_by_reference": {"fixed": {...}, "best-tilt": {...}}}`` with ``max``, ``mean``,
+    ``per_field`` and the field of the max (``worst_field``). ``fixed`` is the OPL to the nominal
+    reference spheres (for the nominal itself the PV to chief); ``best-tilt`` (guaranteed
+    envelope with alignment piston-tilt) the same with each field's tilt free, the exact minimum
+    over the tilt (:func:`.guarantee.best_tilt_pv`)."""
+    def entry(pv):
+        pv = np.asarray(pv, float)
+        i = int(np.argmax(pv))
+        return {"max": float(pv[i]), "mean": float(pv.mean()), "worst_field": [float(setup.fields.x[i]),
+                                                                              float(setup.fields.y[i])],
+                "per_field": [float(v) for v in pv]}
+
+    out = {"fixed": entry(nominal_pv)}
+    if envelope == "guaranteed" and alignment == "piston-tilt":
+        from .guarantee import best_tilt_pv
+
+        T = setup.T0.reshape(setup.F, setup.R)
+        px, py = setup.pupil.px, setup.pupil.py
+        out["best-tilt"] = entry([best_tilt_pv(T[f], px, py) / setup.wavelength_mm for f in range(setup.F)])
+    return {"nominal_pv_by_reference": out}
 
 
 def _paper_band(setup: Setup, b: Band, threshold: float, basis: str, terms: int, orthonormalize: bool,
@@ -499,6 +545,8 @@ def _guaranteed_band(setup: Setup, b: Band, threshold: float, basis: str, terms:
                       "loosest_um": None, "loosest_at_mm": None, "tightest_um": None, "tightest_at_mm": None,
                       "negative_fraction": 0.0, "upper_rms_um": None, "lower_rms_um": None,
                       "grid_points": int(mask.sum())})
+        stats.update({k: None for k in ("width_mean_um", "width_rms_um", "width_range_um", "width_max_um",
+                                        "width_min_um")})
         map_csv = ""
     else:
         e_up, e_lo = err.with_coefficients(g.au), err.with_coefficients(g.al)
@@ -560,8 +608,20 @@ def _load_band(run: Path | None, b: Band, ihash: str) -> dict | None:
     return bd
 
 
-def _write_run(run: Path, summary: dict, band_dicts: list) -> None:
+def _write_run(run: Path, summary: dict, band_dicts: list) -> list:
+    """Write summary.yaml, the maps, forward checks and sweep.csv of a finished analysis, then
+    remove what another run left in the folder (:meth:`.rundir.RunDir.stale_files`): one run per
+    folder."""
     rd = RunDir(run)
+    previous = None
+    try:
+        previous = rd.read_summary() if rd.summary.is_file() else None
+    except InputError:
+        previous = {}
+    prev_hash = ((previous or {}).get("provenance") or {}).get("inputs_hash") if isinstance(previous, dict) else None
+    prev_keys = sorted(Band(b["band"]["lo"], b["band"]["hi"], b["band"]["kind"]).key
+                       for b in ((previous or {}).get("bands") or []) if isinstance(b, dict) and "band" in b) \
+        if isinstance(previous, dict) else []
     sweep = []
     for bd in band_dicts:
         key = Band(bd["band"]["lo"], bd["band"]["hi"], bd["band"]["kind"]).key
@@ -586,3 +646,14 @@ def _write_run(run: Path, summary: dict, band_dicts: list) -> None:
                                              "variation_rms_um", "variation_pv_um", "loosest_um",
                                              "tightest_um", "kind", "envelope", "unbounded")))
     atomic_write_text(rd.summary, yaml.safe_dump(summary, sort_keys=False))
+    keys = [Band(bd["band"]["lo"], bd["band"]["hi"], bd["band"]["kind"]).key for bd in band_dicts]
+    ihash = summary["provenance"]["inputs_hash"]
+    stale = rd.stale_files(keys, ihash, prev_hash if previous is not None else None)
+    if previous is not None and (prev_hash != ihash or prev_keys != sorted(keys)) and rd.report.is_file():
+        stale.append(rd.report)          # the page of the other run; the CLI writes this run's
+    for p in stale:
+        try:
+            p.unlink()
+        except FileNotFoundError:
+            pass
+    return stale

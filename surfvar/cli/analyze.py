@@ -47,6 +47,22 @@ def sweep_bands(spec: str) -> list[str]:
     return [f"{a:.10g}:{b:.10g}" for a, b in zip(edges[:-1], edges[1:])]
 
 
+def one_surface(surfaces: List[str]) -> str:
+    """The one ``--surface`` of a run. Joint analysis of several surfaces (their errors adding in
+    the wavefront, W shared) is not implemented yet, so a second ``--surface`` is refused here —
+    the one place to change when it lands — rather than silently dropped."""
+    if len(surfaces) > 1:
+        raise InputError(f"--surface given {len(surfaces)} times ({', '.join(surfaces)}): surfvar analyzes one surface "
+                         "per run (joint analysis of several surfaces is not implemented yet); run `surfvar analyze` "
+                         "once per surface, each with its own -o RUN_DIR")
+    return surfaces[0]
+
+
+def plural(n: int, word: str, many: str | None = None) -> str:
+    """``"1 field"``, ``"35 fields"``."""
+    return f"{n} {word if n == 1 else (many or word + 's')}"
+
+
 class _Progress:
     """What `surfvar analyze` shows while it works: bars on a terminal; off a terminal one line
     per band (and per outer iteration of the slow fermat formulation) with an estimate of the
@@ -138,7 +154,7 @@ class _Progress:
                                "errors.")
 def analyze_cmd(
     system: str = typer.Argument(..., help="Prescription file or bundled sample name."),
-    surface: str = typer.Option(..., "--surface", help="Surface to analyze: index or label."),
+    surface: List[str] = typer.Option(..., "--surface", help="Surface to analyze: index or label (one per run)."),
     threshold: float = typer.Option(..., "--threshold", help="Wavefront PV limit W_exp (waves)."),
     band: List[str] = typer.Option([], "--band", help="Band LO:HI (repeatable): SlopeRMS µrad or cycles/diameter."),
     sweep: Optional[str] = typer.Option(None, "--sweep", help="LO:HI:STEP — consecutive bands LO:LO+STEP, ... up to HI "
@@ -170,6 +186,7 @@ def analyze_cmd(
 
     from ..analysis.tolerance import analyze
 
+    surface = one_surface(surface)
     bands = list(band) + (sweep_bands(sweep) if sweep else [])
     if not bands:
         raise InputError("give at least one --band LO:HI or a --sweep LO:HI:STEP")
@@ -207,6 +224,11 @@ def analyze_cmd(
         else:
             err.print(f"[yellow]interrupted:[/yellow] no band had finished; nothing kept in {escape(str(run))}")
         raise typer.Exit(130) from None
+    if res.removed:
+        kinds = sorted({p.parent.name if p.parent != Path(run) else p.name for p in res.removed})
+        console(stderr=True, soft_wrap=True).print(
+            f"{run} held another run: removed {plural(len(res.removed), 'file')} of it ({', '.join(kinds)}); the folder "
+            "now holds this run only")
     if prog.resumed:
         console(stderr=True, soft_wrap=True).print(
             f"resumed {len(prog.resumed)} band(s) from {run}/bands/ ({', '.join(prog.resumed)}); computed "
@@ -230,7 +252,7 @@ def analyze_cmd(
         _closing(con, res, run, untrusted)
         return
     con.print(f"[bold]{sysm.name or system}[/bold] surface {k} {inp['surface_label']}: W_exp {threshold:g} λ PV, "
-              f"{inp['n_fields']} fields × {inp['rays_per_field']} rays, basis {basis} ({terms}), "
+              f"{plural(inp['n_fields'], 'field')} × {inp['rays_per_field']} rays, basis {basis} ({terms}), "
               f"{inp['formulation']} / {inp['solver']}; nominal max PV {res.summary['nominal_pv_waves']['max']:.4f} λ")
     t = Table(show_header=True, header_style="bold")
     for col in ("band", "side", "f1 (λ)", "Slope Eq8 (µrad)", "Slope Eq6 (µrad)", "iters", "conv",
@@ -285,7 +307,7 @@ def _guaranteed_table(con, res, name, k, threshold, basis, terms) -> None:
 
     inp = res.summary["inputs"]
     con.print(f"[bold]{name}[/bold] surface {k} {inp['surface_label']}: W_exp {threshold:g} λ PV, guaranteed "
-              f"envelope, alignment {inp['alignment']}, {inp['n_fields']} fields × {inp['rays_per_field']} rays, basis "
+              f"envelope, alignment {inp['alignment']}, {plural(inp['n_fields'], 'field')} × {inp['rays_per_field']} rays, basis "
               f"{basis} ({terms}); nominal max PV {res.summary['nominal_pv_waves']['max']:.4f} λ")
     t = Table(show_header=True, header_style="bold")
     for col in ("band", "width RMS (µm)", "loosest (µm)", "tightest (µm)", "worst PV (λ)",
