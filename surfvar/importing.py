@@ -166,6 +166,12 @@ def load(path: Path | str, kind: str | None = None, importer: str | None = None,
     result = imp.load(Path(path), **options)
     result.format = result.format or imp.name
     result.source = result.source or str(path)
+    if result.system is not None and not (result.system.name or "").strip() and result.format in ("zemax", "codev"):
+        # an untitled prescription (no Zemax NAME, no CODE V TITLE) is named after its file, as
+        # lens-design programs show it, rather than left blank (and printed as "system")
+        stem = Path(str(path)).stem
+        result.system = result.system.with_changes(name=stem)
+        result.notes = list(result.notes) + [f"untitled prescription: named {stem!r} after its file"]
     return result
 
 

@@ -423,6 +423,7 @@ def analyze(system, surface, threshold: float, bands: Sequence[str | Band], band
 
     # what a + or − sag change means as material on this surface (readout.surface_sense)
     summary["surface_sense"] = surface_sense(setup)
+    summary["field_type"] = system.field_type          # angle (degrees) or object height (mm)
     removed = _write_run(run, summary, band_dicts) if run is not None else []
     return AnalysisResult(summary, band_dicts, run, removed)
 

@@ -1,9 +1,10 @@
 """``surfvar analyze SYSTEM``: the tolerance bands of one surface, and the table of their results.
 
 Exit status: 0 when every band keeps its own bounds, 3 (:data:`EXIT_UNTRUSTED`) when all results
-were written but some band did not (its SlopeRMS ended outside the band or a band surface's
-forward PV is above W: the table, summary.yaml ``stats.trusted`` / ``warnings`` say which), 130
-on Ctrl-C (the finished bands are kept and a re-run resumes them), 1 or 2 for errors.
+were written but some band did not (its SlopeRMS ended outside the band, a band surface's forward
+PV is above W, a paper envelope can reach a PV above W, or no envelope exists: the table,
+summary.yaml ``stats.trusted`` / ``warnings`` say which), 130 on Ctrl-C (the finished bands are
+kept and a re-run resumes them), 1 or 2 for errors.
 """
 from __future__ import annotations
 
@@ -148,10 +149,8 @@ class _Progress:
         self.bars.print(text)
 
 
-@app.command("analyze", epilog="Exit status: 0 all bands within their bounds; 3 results written but some band "
-                               "is not to be trusted (SlopeRMS outside its band or forward PV above W; see the "
-                               "warnings); 130 interrupted (finished bands kept, a re-run resumes them); 1 or 2 "
-                               "errors.")
+@app.command("analyze", epilog="Exit status: 0 every band holds; 3 results written but some band is not to be "
+                               "trusted (see its warning); 130 interrupted (a re-run resumes); 1 or 2 errors.")
 def analyze_cmd(
     system: str = typer.Argument(..., help="Prescription file or bundled sample name."),
     surface: List[str] = typer.Option(..., "--surface", help="Surface to analyze: index or label (one per run)."),
@@ -248,16 +247,16 @@ def analyze_cmd(
     con = console()
     inp = res.summary["inputs"]
     if inp.get("envelope") == "guaranteed":
-        _guaranteed_table(con, res, sysm.name or system, k, threshold, basis, terms)
+        _guaranteed_table(con, res, sysm.name or system, k, threshold, basis, terms, sysm.field_type)
         _closing(con, res, run, untrusted)
         return
     con.print(f"[bold]{sysm.name or system}[/bold] surface {k} {inp['surface_label']}: W_exp {threshold:g} λ PV, "
               f"{plural(inp['n_fields'], 'field')} × {inp['rays_per_field']} rays, basis {basis} ({terms}), "
-              f"{inp['formulation']} / {inp['solver']}; nominal max PV {res.summary['nominal_pv_waves']['max']:.4f} λ")
+              f"{inp['formulation']} / {inp['solver']}; {nominal_line(res.summary, 'fixed')}")
     t = Table(show_header=True, header_style="bold")
     for col in ("band", "side", "f1 (λ)", "Slope Eq8 (µrad)", "Slope Eq6 (µrad)", "iters", "conv",
-                "fwd max PV (λ)", "var RMS (µm)", "loosest (µm)", "tightest (µm)", "env. worst PV (λ)", "trusted",
-                "time (s)"):
+                "fwd max PV (λ, chief)", "mean width (µm)", "loosest (µm)", "tightest (µm)", "env. worst PV (λ, fixed)",
+                "trusted", "time (s)"):
         t.add_column(col, justify="right")
     for bd in res.bands:
         b = bd["band"]
@@ -271,23 +270,54 @@ def analyze_cmd(
             if pv is not None and pv > threshold:
                 pv_txt = f"[red]{pv_txt}[/red]"
             trusted = st.get("trusted", True)
+            env = st.get("envelope_worst_pv_waves")
+            env_txt = fmt(env, ".3f")
+            if env is not None and env > threshold:
+                env_txt = f"[red]{env_txt}[/red]"
             t.add_row(lab if up else "", side, fmt(d["f1_waves"], ".3g"),
                       fmt(d["slope_rms_eq8_urad"], ".4g"), fmt(d["slope_rms_eq6_urad"], ".4g"),
                       str(d["iterations"]), "yes" if d["converged"] else "[red]no[/red]", pv_txt,
-                      fmt(st["variation_rms_um"], ".4g") if up else "",
+                      fmt(st.get("width_mean_um", st.get("variation_mean_um")), ".4g") if up else "",
                       fmt(st["loosest_um"], ".4g") if up else "",
                       fmt(st["tightest_um"], ".4g") if up else "",
-                      fmt(st.get("envelope_worst_pv_waves"), ".3f") if up else "",
+                      env_txt if up else "",
                       ("yes" if trusted else "[red]NO[/red]") if up else "",
                       fmt(bd["seconds"], ".2f") if up else "")
     con.print(t)
     if any(bd["sides"][side].get("forward_max_pv_waves") is not None for bd in res.bands for side in ("upper", "lower")):
         con.print("fwd max PV: each band surface on the analyzed surface, traced the normal way (its own exit pupil, PV to "
                   "each field's chief ray); f1 is the residual to the fixed nominal reference spheres")
-    con.print("env. worst PV: the most a surface lying between upper and lower at every footprint point can reach (first "
-              "order, fixed reference spheres); above W_exp the envelope is a least-squares band, not a guarantee — "
-              "`surfvar montecarlo RUN_DIR` measures how often random surfaces inside it pass")
+    con.print("mean width, loosest, tightest: the envelope's width upper − lower over the footprint (its mean, largest "
+              "and smallest value: the room a surface has, not a surface-error RMS). env. worst PV: the most a surface "
+              "lying between upper and lower at every footprint point can reach (first order, fixed reference spheres); "
+              "above W_exp the envelope is a least-squares band, not a guarantee — `surfvar montecarlo RUN_DIR` "
+              "measures how often random surfaces inside it pass")
+    _readout_lines(con, res.summary)
     _closing(con, res, run, untrusted)
+
+
+def nominal_line(summary: dict, *refs: str) -> str:
+    """"nominal max PV 0.5055 λ on the fixed reference (to chief), 0.412 λ best-tilt (the bands'
+    reference)": the nominal PV stated on every reference the run's bands use."""
+    by = summary.get("nominal_pv_by_reference") or {}
+    fixed = (by.get("fixed") or summary.get("nominal_pv_waves") or {}).get("max")
+    parts = [f"nominal max PV {fmt(fixed, '.4f')} λ on the fixed reference (to chief)"]
+    for r in refs:
+        if r != "fixed" and r in by:
+            parts.append(f"{fmt(by[r]['max'], '.4f')} λ on the {r} reference (the bands' reference)")
+    return ", ".join(parts)
+
+
+def _readout_lines(con, summary: dict) -> None:
+    """Under the table: bands that share one map, and what + and − mean as material."""
+    from ..analysis.readout import map_group_sentences, sense_sentence
+
+    for line in map_group_sentences(summary.get("bands", [])):
+        con.print(line)
+    sense = summary.get("surface_sense")
+    if sense and any(bd.get("error_surface", {}).get("upper") for bd in summary.get("bands", [])):
+        con.print(f"maps: {sense_sentence(sense)}; the upper map is {sense['upper']}, the lower map "
+                  f"{sense['lower']}")
 
 
 def _closing(con, res, run, untrusted) -> None:
@@ -296,21 +326,26 @@ def _closing(con, res, run, untrusted) -> None:
         con.print(f"[red]warning:[/red] band {b['lo']:g}:{b['hi']:g} is not to be trusted: " + "; ".join(bd["warnings"]))
     con.print(f"results in {run}/ (summary.yaml, maps/, forward/, sweep.csv, figures/, report.html)")
     if untrusted:
-        con.print(f"exit status {EXIT_UNTRUSTED}: {len(untrusted)} of {len(res.bands)} band(s) break their own bounds")
+        con.print(f"exit status {EXIT_UNTRUSTED}: {len(untrusted)} of {len(res.bands)} band(s) not to be trusted (the "
+                  "warnings above say why)")
         raise typer.Exit(EXIT_UNTRUSTED)
 
 
-def _guaranteed_table(con, res, name, k, threshold, basis, terms) -> None:
-    """The table of a guaranteed run: per band the envelope's width, its real-ray worst case, and
-    what it is compared with (the class alone, the constant tolerance t0)."""
+def _guaranteed_table(con, res, name, k, threshold, basis, terms, kind: str = "angle") -> None:
+    """The table of a guaranteed run: per band the envelope's width, its real-ray worst case (on
+    the band's reference, with the field where it occurs), and what it is compared with (the class
+    alone, the constant tolerance t0)."""
     from rich.table import Table
 
+    from ..analysis.readout import field_text
+
     inp = res.summary["inputs"]
+    refs = sorted({str(bd["stats"].get("reference")) for bd in res.bands if bd["stats"].get("reference")})
     con.print(f"[bold]{name}[/bold] surface {k} {inp['surface_label']}: W_exp {threshold:g} λ PV, guaranteed "
-              f"envelope, alignment {inp['alignment']}, {plural(inp['n_fields'], 'field')} × {inp['rays_per_field']} rays, basis "
-              f"{basis} ({terms}); nominal max PV {res.summary['nominal_pv_waves']['max']:.4f} λ")
+              f"envelope, alignment {inp['alignment']}, {plural(inp['n_fields'], 'field')} × {inp['rays_per_field']} rays, "
+              f"basis {basis} ({terms}); {nominal_line(res.summary, *refs)}")
     t = Table(show_header=True, header_style="bold")
-    for col in ("band", "width RMS (µm)", "loosest (µm)", "tightest (µm)", "worst PV (λ)",
+    for col in ("band", "mean width (µm)", "loosest (µm)", "tightest (µm)", "worst PV (λ)", "worst field",
                 "class alone (λ)", "S* (µrad)", "W′ (λ)", "t0 (µm)", "trusted", "time (s)"):
         t.add_column(col, justify="right")
     for bd in res.bands:
@@ -324,19 +359,15 @@ def _guaranteed_table(con, res, name, k, threshold, basis, terms) -> None:
         none = st.get("envelope_exists") is False
         t.add_row(f"{b['lo']:g}:{b['hi']:g}",
                   "[green]unbounded[/green]" if unb else "[red]no envelope[/red]" if none
-                  else fmt(st["variation_rms_um"], ".4g"),
+                  else fmt(st.get("width_mean_um", st.get("variation_mean_um")), ".4g"),
                   "—" if unb else fmt(st["loosest_um"], ".4g"),
-                  "—" if unb else fmt(st["tightest_um"], ".4g"), pv_txt, fmt(st.get("class_worst_pv_waves"), ".3f"),
+                  "—" if unb else fmt(st["tightest_um"], ".4g"), pv_txt,
+                  field_text(st.get("worst_pv_field"), kind),
+                  fmt(st.get("class_worst_pv_waves"), ".3f"),
                   fmt(st.get("slope_star_urad"), ".4g"), fmt(st.get("threshold_prime_waves"), ".4f"),
                   "—" if none else fmt(st.get("constant_tolerance_t0_um"), ".4g"),
                   "yes" if st.get("trusted", True) else "[red]NO[/red]", fmt(bd["seconds"], ".1f"))
     con.print(t)
-    nones = [bd for bd in res.bands if bd["stats"].get("envelope_exists") is False]
-    if nones:
-        w_min = max(bd["stats"]["smallest_threshold_waves"] for bd in nones)
-        con.print(f"[red]no envelope exists[/red] for {len(nones)} band(s): the nominal system alone reaches "
-                  f"{w_min:.4f} λ PV on the {nones[0]['stats'].get('reference')} reference, above W = {threshold:g} λ; "
-                  f"the smallest W for which an envelope exists is {w_min:.4f} λ")
     if inp.get("band_kind") == "frequency" and basis == "zernike":
         for bd in res.bands:
             b = bd["band"]
@@ -345,10 +376,11 @@ def _guaranteed_table(con, res, name, k, threshold, basis, terms) -> None:
                 con.print(f"band {b['lo']:g}:{b['hi']:g} cycles per diameter: Zernike radial orders n = {ns[0]}…{ns[-1]} "
                           f"(n/2 = {ns[0] / 2:g}…{ns[-1] / 2:g}; the Fourier peak of order n lies near 0.34·n + 0.53 = "
                           f"{0.34 * ns[0] + 0.53:.3g}…{0.34 * ns[-1] + 0.53:.3g})")
-    con.print("width RMS, loosest, tightest: the width upper − lower of the envelope over the footprint (unbounded: "
-              "any error of the band passes, no map needed). worst PV: the "
-              "worst error of the band inside the envelope (or of the band alone when any error passes), traced with "
-              "real rays, on the " + ("best-tilt" if inp["alignment"] == "piston-tilt" else "fixed nominal")
-              + " reference. class alone: the band's own worst case without an envelope. S*: the largest SlopeRMS for "
-              "which any error passes. W′: the pointwise threshold of the envelope chosen. t0: the zero-centred "
-              "constant tolerance every envelope beats.")
+    con.print("mean width, loosest, tightest: the envelope's width upper − lower over the footprint (its mean, largest and "
+              "smallest value: the room a surface has; unbounded: any error of the band passes, no map needed). worst "
+              "PV: the worst error of the band inside the envelope (or of the band alone when any error passes), traced "
+              "with real rays, on the " + ("best-tilt" if inp["alignment"] == "piston-tilt" else "fixed nominal")
+              + " reference, and the field where it occurs. class alone: the band's own worst case without an envelope. "
+              "S*: the largest SlopeRMS for which any error passes. W′: the pointwise threshold of the envelope chosen. "
+              "t0: the zero-centred constant tolerance every envelope beats.")
+    _readout_lines(con, res.summary)

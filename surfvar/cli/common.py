@@ -193,13 +193,32 @@ def load_system(ref: str, glass_catalogs=(), glass_fallback: str = "none", glass
         opts["glass_fallback"] = glass_fallback
     if glass_substitute and glass_substitute.strip().lower() != "none":
         opts["glass_substitute"] = glass_substitute
-    imp = load_file(resolve(ref), kind="system", **opts)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        imp = load_file(resolve(ref), kind="system", **opts)
     if imp.system is None:
         raise InputError(f"{ref}: holds no optical system")
-    for note in imp.notes:
-        if note.startswith(("GLASS FALLBACK", "GLASS SUBSTITUTION", "glass substitution:", "WARNING: ")):
-            console(stderr=True).print(f"[yellow]warning:[/yellow] {note.removeprefix('WARNING: ')}", markup=True,
-                                       highlight=False)
+    shown = [n for n in imp.notes if n.startswith(("GLASS FALLBACK", "GLASS SUBSTITUTION", "glass substitution:",
+                                                   "WARNING: "))]
+    if any(n.startswith("glass substitution:") for n in shown):
+        # the per-glass lines name every replacement; the summary line would repeat them
+        shown = [n for n in shown if not n.startswith("GLASS SUBSTITUTION")]
+    from rich.markup import escape
+
+    err = console(stderr=True)
+    for note in shown:
+        err.print(f"[yellow]warning:[/yellow] {escape(note.removeprefix('WARNING: '))}", markup=True, highlight=False)
+    # a Python warning an importer raised is printed once, as a line like the others, unless a
+    # note above already says it (the glass warnings repeat the importer's notes)
+    said = " ".join(imp.notes)
+    for w in caught:
+        msg = str(w.message)
+        core = msg.split(": ", 1)[-1]
+        if core in said or msg in said or any(core.startswith(n[:40]) for n in imp.notes if len(n) >= 40):
+            continue
+        err.print(f"[yellow]warning:[/yellow] {escape(msg)}", markup=True, highlight=False)
     return imp.system
 
 

@@ -22,20 +22,33 @@ def _interval(iv, spec: str = ".3g", pct: bool = False) -> str:
     return f"[{fmt(iv[0], spec)}, {fmt(iv[1], spec)}]"
 
 
+def _rate_cell(k, n, iv=None) -> str:
+    """A table cell for a share: "98.5 % 197/200 [96.1–99.6]" (count and Wilson 95 % interval
+    always beside the rate)."""
+    from ..analysis.readout import rate
+
+    r = rate(k, n, iv)
+    if r["share"] is None:
+        return f"– 0/{n}"
+    return f"{100 * r['share']:.1f} % {r['k']}/{r['n']} [{100 * r['interval'][0]:.1f}–{100 * r['interval'][1]:.1f}]"
+
+
 def _band_table(con, bands: list, doc: dict) -> None:
-    """The band sampler's table: acceptance, escape (with its Wilson interval), process yield, PV."""
+    """The band sampler's table: acceptance, escape and process yield side by side, each with its
+    count and Wilson interval; the PV on each band's class reference."""
     from rich.table import Table
 
     con.print("band sampler: errors of each band's own class; accepted = inside the envelope at every check "
-              "point; escape = accepted with PV > W_exp (on the class's reference)")
+              "point; escape = accepted with PV > W_exp; process yield = every drawn error with PV ≤ W_exp "
+              "(without the specification); rates as % count [95 % Wilson interval]")
     rs = doc.get("ray_set")
     if rs:
         con.print(f"traced on fields {rs['fields']} × pupil {rs['pupil']} "
                   + ("(independent of the analysis's " if rs.get("independent") else "(the analysis's own: ")
                   + f"{rs['analysis_fields']} × {rs['analysis_pupil']})")
     t = Table(show_header=True, header_style="bold")
-    for col in ("band", "trials", "scale", "accept %", "accepted", "escape %", "escape 95% CI", "process yield",
-                "reference", "PV med (λ)", "PV p95 (λ)", "PV max (λ)", "var. RMS (µm)", "time (s)"):
+    for col in ("band", "trials", "scale", "accepted", "escape (of accepted)", "process yield", "reference",
+                "PV med (λ)", "PV p95 (λ)", "PV max (λ)", "width RMS (µm)", "time (s)"):
         t.add_column(col, justify="right")
     for bd in bands:
         b = bd["band"]
@@ -45,11 +58,13 @@ def _band_table(con, bands: list, doc: dict) -> None:
             scale = f"S ~ U[{smp['slope_urad'][0]:g}, {smp['slope_urad'][1]:g}] µrad"
         else:
             scale = f"RMS {fmt(smp.get('rms_um'), '.3g')} µm"
-        esc = bd.get("escape_rate")
-        t.add_row(f"{b['lo']:g}:{b['hi']:g}" + (" (unbounded)" if bd.get("unbounded") else ""), str(bd["trials"]),
-                  scale, fmt(bd["acceptance_rate"], ".1%"), str(bd["accepted_trials"]),
-                  "-" if esc is None else fmt(esc, ".2%"), _interval(bd.get("escape_rate_interval"), pct=True),
-                  fmt(bd.get("process_yield"), ".1%"), str(bd.get("reference")),
+        n, n_acc = int(bd["trials"]), int(bd["accepted_trials"])
+        k_esc = int(bd.get("escaped_trials", 0))
+        k_all = int(round(float(bd.get("process_yield") or 0.0) * n))
+        t.add_row(f"{b['lo']:g}:{b['hi']:g}" + (" (unbounded)" if bd.get("unbounded") else ""), str(n), scale,
+                  _rate_cell(n_acc, n, bd.get("acceptance_rate_interval")),
+                  _rate_cell(k_esc, n_acc, bd.get("escape_rate_interval")),
+                  _rate_cell(k_all, n, bd.get("process_yield_interval")), str(bd.get("reference")),
                   *(fmt(v, ".4g", inf=False) for v in (w.get("median"), w.get("p95"), w.get("max"),
                                                         bd.get("variation_rms_um"))),
                   fmt(bd["trace"]["seconds"], ".1f", inf=False))
@@ -60,6 +75,12 @@ def _band_table(con, bands: list, doc: dict) -> None:
                   + ", ".join(f"{bd['band']['lo']:g}:{bd['band']['hi']:g}" for bd in none)
                   + " lies inside its envelope at every check point, so there is no escape rate to report "
                     "(the envelope is narrower than the errors of its class at some point)")
+    few = [bd for bd in bands if 0 < bd["accepted_trials"] < 30]
+    for bd in few:
+        iv = bd.get("escape_rate_interval") or [0, 1]
+        con.print(f"[yellow]note:[/yellow] band {bd['band']['lo']:g}:{bd['band']['hi']:g}: its escape rate rests on "
+                  f"{bd['accepted_trials']} accepted trial(s) of {bd['trials']}; the 95 % interval reaches "
+                  f"{100 * iv[1]:.0f} % (more --trials narrow it)")
 
 
 @app.command("montecarlo")
@@ -137,10 +158,12 @@ def montecarlo_cmd(
 
     con = console(min_width=190)
     st = doc["settings"]
-    con.print(f"[bold]{doc.get('system')}[/bold] surface {doc['surface']}: W_exp {doc['threshold_waves']:g} λ PV, "
-              f"{doc['fields']} fields × {doc['rays_per_field']} rays, {st['trials']} trials per band, seed {st['seed']}, "
-              f"{st.get('executor')}; nominal max PV {doc['nominal_pv_waves']['max']:.4f} λ")
     ref = doc.get("reference", REFERENCES[0])
+    nf = doc["fields"]
+    con.print(f"[bold]{doc.get('system')}[/bold] surface {doc['surface']}: W_exp {doc['threshold_waves']:g} λ PV, "
+              f"{nf} field{'s' if nf != 1 else ''} × {doc['rays_per_field']} rays, {st['trials']} trials per band, "
+              f"seed {st['seed']}, {st.get('executor')}; nominal max PV {doc['nominal_pv_waves']['max']:.4f} λ on the "
+              f"{ref} reference")
     others = [r for r in REFERENCES if r != ref]
     short = {"fixed": "the nominal reference spheres, held fixed as in the analysis",
              "centroid": "each trial's chief-ray sphere less piston and tilt",
@@ -152,7 +175,10 @@ def montecarlo_cmd(
     if band_rows:
         _band_table(con, band_rows, doc)
     t = Table(show_header=True, header_style="bold")
-    for col in ("band", "trials", f"yield ({ref})", "95% CI", "pair yield", *[f"yield ({r})" for r in others],
+    if ref not in REFERENCES:
+        ref = st.get("reference_listed") or REFERENCES[0]
+        others = [r for r in REFERENCES if r != ref]
+    for col in ("band", "trials", f"yield ({ref})", "pair yield", *[f"yield ({r})" for r in others],
                 "PV med (λ)", "PV p95 (λ)", "PV max (λ)", "var. RMS (µm)", "σ90 trad (µm)", "ratio", "exact", "time (s)"):
         t.add_column(col, justify="right")
     trad = doc.get("traditional")
@@ -163,9 +189,13 @@ def montecarlo_cmd(
         b = bd["band"]
         w = bd["worst_pv_waves"]
         byr = bd.get("by_reference", {})
-        t.add_row(f"{b['lo']:g}:{b['hi']:g}", str(bd["trials"]), fmt(bd["yield_trials"], ".1%"),
-                  _interval(bd["yield_trials_interval"], pct=True), fmt(bd["yield_pairs"], ".1%"),
-                  *[fmt(byr.get(r, {}).get("yield_trials"), ".1%") for r in others],
+        n = int(bd["trials"])
+        t.add_row(f"{b['lo']:g}:{b['hi']:g}", str(n),
+                  _rate_cell(bd.get("passing_trials", round(bd["yield_trials"] * n)), n, bd["yield_trials_interval"]),
+                  _rate_cell(bd.get("passing_pairs", round(bd["yield_pairs"] * bd.get("pairs", n))), bd.get("pairs", n),
+                             bd.get("yield_pairs_interval")),
+                  *[_rate_cell(round(byr.get(r, {}).get("yield_trials", 0.0) * n), n,
+                               byr.get(r, {}).get("yield_trials_interval")) if r in byr else "-" for r in others],
                   *(fmt(v, ".4g", inf=False) for v in (w.get("median"), w.get("p95"), w.get("max"),
                                                         bd["variation_rms_um"], bd.get("traditional_sigma_90_um"))),
                   fmt(bd.get("variation_rms_over_sigma_90"), ".3g", inf=False),
@@ -175,7 +205,15 @@ def montecarlo_cmd(
     if earlier:
         con.print("montecarlo.yaml also keeps earlier results for band(s) "
                   + ", ".join(f"{bd['band']['lo']:g}:{bd['band']['hi']:g}" for bd in earlier))
-    loose = [bd for bd in doc["bands"] if not bd.get("earlier") and bd.get("envelope_worst_pv_waves") is not None
+    strict = [bd for bd in band_rows if doc["threshold_waves"] != doc.get("analysis_threshold_waves",
+                                                                       doc["threshold_waves"])]
+    if strict:
+        con.print(f"note: --threshold {doc['threshold_waves']:g} λ differs from the analysis's W "
+                  f"{doc['analysis_threshold_waves']:g} λ: the guaranteed envelopes keep every accepted error within "
+                  f"{doc['analysis_threshold_waves']:g} λ; escapes here count accepted errors above "
+                  f"{doc['threshold_waves']:g} λ (a different W than the envelope was made for)")
+    loose = [bd for bd in doc["bands"] if not bd.get("earlier") and bd.get("sampler") != "band"
+             and bd.get("envelope_worst_pv_waves") is not None
              and bd["envelope_worst_pv_waves"] > doc["threshold_waves"]]
     if loose:
         con.print("note: a surface inside the envelope can reach PV "
@@ -194,8 +232,8 @@ def montecarlo_cmd(
         con.print(("earlier " if trad.get("earlier") else "")
                   + f"traditional tolerance ({trad['terms']}, {trad['trials']} trials per σ): σ_90 = "
                   f"{trad['sigma_90_um']:.4g} µm RMS, 95% interval {_interval(trad['sigma_90_interval_um'], spec='.4g')} µm; "
-                  f"pass share there {fmt(trad['pass_share_at_sigma_90'], '.1%')} "
-                  f"(Wilson 95% {_interval(trad['pass_share_interval'], pct=True)}; PV to the "
+                  f"pass share there {_rate_cell(round(trad['pass_share_at_sigma_90'] * trad['trials']), trad['trials'], trad['pass_share_interval'])} "
+                  f"(PV to the "
                   f"{trad.get('reference', 'chief')} reference"
                   + "".join(f", {r} {fmt(v['yield_trials'], '.1%')}" for r, v in trad.get("by_reference_at_sigma_90", {}).items()
                             if r != trad.get("reference"))

@@ -12,8 +12,10 @@ from .common import app, load_system
 
 
 def _system_figures_of_run(run: Path, summary: dict, rd, figs: list, fig_map: dict, notes: list):
-    """Layout (analyzed surface highlighted), beam footprint and nominal field map of a run's
-    system; returns the nominal PV to chief per field (for the forward figures) or None."""
+    """Layout (analyzed surface highlighted), beam footprint, nominal field map and the sketch of
+    the surface's local frame (its sense as material) of a run's system; returns the nominal PV
+    to chief per field (for the forward figures) or None. A summary written before the sense was
+    recorded gets it computed here (``summary["surface_sense"]``)."""
     from .. import plots
     from ..analysis.engine import prepare
     from ..analysis.montecarlo.store import load_run
@@ -28,7 +30,7 @@ def _system_figures_of_run(run: Path, summary: dict, rd, figs: list, fig_map: di
         notes.append(f"layout, footprint and nominal wavefront not drawn: {exc}")
         return None
     k = int(inp["surface"])
-    name = inp.get("system") or "system"
+    name = inp.get("system") or Path(str(inp.get("source") or "system")).stem or "system"
     try:
         p = plots.layout_yz(sysm, rd.figure("layout"), highlight=k,
                             title=f"{name} — YZ layout, analyzed surface {k}")
@@ -53,6 +55,13 @@ def _system_figures_of_run(run: Path, summary: dict, rd, figs: list, fig_map: di
             p = plots.wavefront_map(nom, rd.figure("nominal_field_rms"), title=f"{name} — nominal")
         figs.append(("Nominal wavefront over the field", p))
         fig_map["field_map"] = p
+        if not summary.get("surface_sense"):
+            from ..analysis.readout import surface_sense
+
+            summary["surface_sense"] = surface_sense(setup)
+        p = plots.surface_sense_sketch(summary["surface_sense"], rd.figure("sense"))
+        figs.append(("Local frame and material side of the analyzed surface", p))
+        fig_map["sense"] = p
         return [float(r.pv) for r in nom.results]
     except SurfvarError as exc:
         notes.append(f"some system figures not drawn: {exc}")
@@ -72,20 +81,24 @@ def report_run(run: Path, quiet: bool = False) -> list:
     summary = rd.read_summary()
     inp = summary["inputs"]
     threshold = float(inp["threshold_waves"])
-    name = inp.get("system") or "system"
+    name = inp.get("system") or Path(str(inp.get("source") or "system")).stem or "system"
     figs: list = []
     notes: list = []
     fig_map: dict = {"bands": {}}
     nominal_pv = _system_figures_of_run(run, summary, rd, figs, fig_map, notes)
+    sense = summary.get("surface_sense")
+    by_ref = summary.get("nominal_pv_by_reference") or {}
     fp = summary.get("footprint") or {}
     n_fit = int(inp.get("terms", 37)) if str(inp.get("basis", "")).startswith("zernike") else 37
     for bd in summary.get("bands", []):
         b = Band(float(bd["band"]["lo"]), float(bd["band"]["hi"]), bd["band"].get("kind", "slope"))
         key, fb = b.key, {}
+        st = bd.get("stats", {})
         lab = f"{name} surface {inp['surface']}, band {b.lo:g}–{b.hi:g} {'µrad' if b.kind == 'slope' else 'cycles/D'}"
         csv = rd.map_csv(key)
-        if csv.is_file() and not bd.get("stats", {}).get("unbounded"):
-            fb["maps"] = plots.variation_maps(csv, rd.variation_figure(key), title=lab, piston_removed=True)
+        if csv.is_file() and not st.get("unbounded") and st.get("envelope_exists") is not False:
+            fb["maps"] = plots.variation_maps(csv, rd.variation_figure(key), title=lab, piston_removed=True,
+                                              sense=sense)
             figs.append((f"Variation maps {key}", fb["maps"]))
             if fp:
                 fb["zernike"] = plots.zernike_bars(csv, rd.figure(f"zernike_{key}"), (fp["cx"], fp["cy"], fp["radius"]),
@@ -93,8 +106,16 @@ def report_run(run: Path, quiet: bool = False) -> list:
                 figs.append((f"Zernike coefficients {key}", fb["zernike"]))
         fwd = rd.forward_csv(key)
         if fwd.is_file() and fwd.read_text(encoding="utf-8").count("\n") > 1:
-            fb["forward"] = plots.forward_pv(fwd, rd.figure(f"forward_{key}"), threshold, nominal_pv=nominal_pv,
-                                             title=f"{lab}: forward check")
+            if st.get("envelope") == "guaranteed":
+                # the worst errors' PV is on the band's class reference; the nominal on the same one
+                ref = st.get("reference") or "fixed"
+                nom = (by_ref.get(ref) or {}).get("per_field") or (nominal_pv if ref == "fixed" else None)
+                what = "worst error per field, real rays"
+            else:
+                ref, nom = "chief", nominal_pv
+                what = "band surfaces, traced the normal way"
+            fb["forward"] = plots.forward_pv(fwd, rd.figure(f"forward_{key}"), threshold, nominal_pv=nom,
+                                             title=f"{lab}: forward check ({what})", reference=ref)
             figs.append((f"Forward PV per field {key}", fb["forward"]))
         fig_map["bands"][key] = fb
     if rd.sweep.is_file() and len(summary.get("bands", [])) > 1:
@@ -108,6 +129,17 @@ def report_run(run: Path, quiet: bool = False) -> list:
         except yaml.YAMLError as exc:
             notes.append(f"{rd.montecarlo_yaml}: not readable YAML ({exc}); Monte Carlo results left out")
     if isinstance(mc_doc, dict):
+        mine = (summary.get("provenance") or {}).get("inputs_hash")
+        if mc_doc.get("analysis_inputs_hash") not in (None, mine):
+            notes.append(f"{rd.montecarlo_yaml.name} was made for another analysis (inputs hash "
+                         f"{mc_doc.get('analysis_inputs_hash')}, this run {mine}); its results are left out — run "
+                         "`surfvar montecarlo` again")
+            mc_doc = None
+    if isinstance(mc_doc, dict):
+        # only the bands this run's summary lists (montecarlo.yaml may keep earlier ones)
+        keys_now = {Band(float(bd["band"]["lo"]), float(bd["band"]["hi"]), bd["band"].get("kind", "slope")).key
+                    for bd in summary.get("bands", [])}
+        mc_doc = dict(mc_doc, bands=[m for m in mc_doc.get("bands", []) if m.get("key") in keys_now])
         mc_figs = plots.montecarlo_figures(run, mc_doc)
         figs += mc_figs
         made = {Path(p) for _, p in mc_figs}
@@ -120,6 +152,11 @@ def report_run(run: Path, quiet: bool = False) -> list:
     else:
         mc_doc = None
     page = plots.run_report(run, summary, fig_map, mc_doc, notes)
+    # one run per folder: a figure of the schema this report did not draw belongs to another run
+    drawn = {Path(p).resolve() for _, p in figs}
+    for old in rd.schema_figures():
+        if old.resolve() not in drawn:
+            old.unlink(missing_ok=True)
     if not quiet:
         for title, p in figs:
             typer.echo(f"{title}: {p}")

@@ -22,7 +22,8 @@ Files
                  (Figs. 16-17); ``pv_compare``: band method and traditional tolerance overlaid;
                  ``montecarlo_figures``: all of a run directory's Monte Carlo figures
 ``footprint``    ``beam_footprints``: every field's beam outline on a surface with its clear aperture
-``forward``      ``forward_pv``: PV per field of the band surfaces (forward check) against W
+``forward``      ``forward_pv``: PV per field of the band surfaces or worst errors (forward check) against W
+``sense``        ``surface_sense_sketch``: the analyzed surface's local frame, light and material side
 ``zernike``      ``zernike_bars``: Noll coefficients of the upper and lower surfaces, fitted to a map
 ``html``         ``run_report``: the report page of an analysis run (figures embedded);
                  ``html_report``: a generic page listing figures and key numbers
@@ -41,6 +42,7 @@ from .invert import INVERT_COLUMNS, invert_maps, pupil_area_weights  # noqa: F40
 from .layout import FIELD_COLOURS, MAX_LAYOUT_FIELDS, layout_geometry, layout_yz  # noqa: F401
 from .maps import VARIATION_COLUMNS, read_map_grid, variation_maps  # noqa: F401
 from .montecarlo import montecarlo_figures, pv_compare, pv_histograms
+from .sense import surface_sense_sketch
 from .sweep import SWEEP_COLUMNS, sweep_curve  # noqa: F401
 from .wavefront import field_rms_map, wavefront_map
 from .zernike import fit_zernike, zernike_bars  # noqa: F401
@@ -48,5 +50,5 @@ from .zernike import fit_zernike, zernike_bars  # noqa: F401
 __all__ = [
     "layout_yz", "layout_geometry", "wavefront_map", "field_rms_map", "variation_maps", "read_map_grid",
     "sweep_curve", "invert_maps", "pupil_area_weights", "pv_histograms", "pv_compare", "montecarlo_figures",
-    "html_report", "run_report", "beam_footprints", "forward_pv", "zernike_bars", "DPI",
+    "html_report", "run_report", "beam_footprints", "forward_pv", "zernike_bars", "surface_sense_sketch", "DPI",
 ]

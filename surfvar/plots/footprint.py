@@ -91,10 +91,12 @@ def beam_footprints(x, y, field_of_ray, path, rim=None, pupil_angle=None, fields
     from matplotlib.lines import Line2D
 
     if fields_xy is not None and len(fields_xy) == len(ids):
-        for n in (0, len(ids) - 1):
+        for n in sorted({0, len(ids) - 1}):       # one entry when there is one field
             handles_extra.append(Line2D([], [], color=cmap(n / max(len(ids) - 1, 1)), lw=1.5,
                                         label=f"field {field_text(*fields_xy[n], field_kind)}"))
-    handles_extra.insert(0, Line2D([], [], color=cmap(0.5), lw=1.5, label=f"beam outline of each of {len(ids)} fields"))
+    handles_extra.insert(0, Line2D([], [], color=cmap(0.5), lw=1.5,
+                                   label=(f"beam outline of each of {len(ids)} fields" if len(ids) != 1
+                                          else "beam outline of the field")))
     pts = [np.column_stack([x, y])]
     for ap in clear_aperture or ():
         patch = _aperture_patch(ap, fill=False, ec="k", lw=1.8, zorder=4)

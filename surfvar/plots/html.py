@@ -167,7 +167,24 @@ table.raw td,table.raw th{border:1px solid #e1e5e9;padding:2px 6px;text-align:le
 table.raw td.m{font-family:ui-monospace,Menlo,Consolas,monospace}
 nav{font-size:.86em;margin-top:8px}nav a{margin-right:12px;color:#1f4e8c}
 footer{color:var(--muted);font-size:.8em;margin-top:22px}
-@media print{.figs{grid-template-columns:1fr}details{display:none}}
+table.cond{border-collapse:collapse;width:100%;font-size:.86em;margin:6px 0 10px}
+table.cond td{padding:3px 6px;border-bottom:1px solid #e6eaee;vertical-align:top}
+table.cond td.k{color:var(--muted);width:14%;white-space:nowrap}
+.sense{background:#eef4fb;border-left:5px solid #1f4e8c;padding:6px 12px;margin:8px 0;font-size:.9em}
+section.raw h3{margin-top:12px}
+@media print{
+  body{font-size:10pt}
+  main{max-width:none;padding:0}
+  .grid2{display:block}
+  .grid2>.card{position:static;margin-bottom:8px}
+  .figs{display:block}
+  figure{break-inside:avoid;page-break-inside:avoid;margin:0 0 8px 0}
+  figure img{width:100%;max-width:100%}
+  .cards{display:block}.card{break-inside:avoid;margin-bottom:8px}
+  nav{display:none}
+  details{display:none}
+  section.raw{break-before:page}
+}
 """
 
 
@@ -217,78 +234,103 @@ def _at(p) -> str:
     return f" <small>at x {float(p[0]):.1f}, y {float(p[1]):.1f} mm</small>"
 
 
-def band_rows(bd: dict, threshold: float, mc: dict | None, trad: dict | None) -> tuple[list, bool]:
-    """(rows of (quantity, value html, bad?), unbounded?) of one band's results table."""
+def _rate_html(k, n, iv=None, digits: int = 1) -> str:
+    """"98.5 % <small>(197 of 200; 95 % CI 96.1–99.6 %)</small>": a share never without its count
+    and interval."""
+    from ..analysis.readout import rate
+
+    r = rate(k, n, iv)
+    if r["share"] is None:
+        return f"– <small>(0 of {int(n)})</small>"
+    lo, hi = r["interval"]
+    return (f"{100 * r['share']:.{digits}f} % <small>({r['k']} of {r['n']}; 95 % CI "
+            f"{100 * lo:.{digits}f}–{100 * hi:.{digits}f} %)</small>")
+
+
+def _ref(ref) -> str:
+    return f"<small>{html.escape(str(ref))} reference</small>"
+
+
+def band_rows(bd: dict, threshold: float, mc: dict | None, trad: dict | None, summary: dict | None = None,
+              field_kind: str = "angle") -> tuple[list, bool]:
+    """(rows of (quantity, value html, bad?), unbounded?) of one band's results table. Every PV
+    is shown with the reference it was taken on; every rate with its count and interval."""
+    from ..analysis.readout import field_text
+
     st = bd.get("stats", {})
     sides = bd.get("sides", {})
     up, lo = sides.get("upper", {}), sides.get("lower", {})
     b = bd["band"]
     rows = []
     env = st.get("envelope")
+    guaranteed = env == "guaranteed"
     env_txt = {"guaranteed": "guaranteed (every admissible error inside passes)",
-               "paper": "paper (least squares, Eqs. 3–5)"}.get(env, "paper (least squares, Eqs. 3–5)")
+               "paper": "paper (least squares, Eqs. 3–5; not a guarantee)"}.get(env, "paper (least squares, Eqs. 3–5; "
+                                                                                   "not a guarantee)")
     rows.append(("envelope", env_txt, False))
     unbounded = bool(st.get("unbounded"))
+    ref = st.get("reference") or "fixed"
+    by_ref = (summary or {}).get("nominal_pv_by_reference") or {}
     if st.get("envelope_exists") is False:
         rows.append(("result", f"no envelope exists: the nominal system alone reaches "
-                     f"{_num(st.get('smallest_threshold_waves'))} λ, above W {fmt(threshold)} λ (the smallest W with "
-                     "an envelope)", True))
+                     f"{_num(st.get('smallest_threshold_waves'))} λ {_ref(ref)}, above W {fmt(threshold)} λ (the smallest "
+                     "W with an envelope)", True))
     elif unbounded:
         rows.append(("result", "any error of this band passes", False))
-        rows.append(("worst PV of the band, real rays", f"{_num(st.get('worst_pv_waves'))} λ <small>(W {fmt(threshold)} λ)</small>",
-                     _over(st.get("worst_pv_waves"), threshold)))
+        rows.append(("worst PV of the band, real rays", f"{_num(st.get('worst_pv_waves'))} λ {_ref(ref)} "
+                     f"<small>(W {fmt(threshold)} λ)</small>", _over(st.get("worst_pv_waves"), threshold)))
     else:
-        rows.append(("variation RMS", _num(st.get("variation_rms_um")) + " µm", False))
-        if st.get("variation_pv_um") is not None:
-            rows.append(("variation PV", _num(st.get("variation_pv_um")) + " µm", False))
-        rows.append(("loosest", _num(st.get("loosest_um")) + " µm" + _at(st.get("loosest_at_mm")), False))
-        rows.append(("tightest", _num(st.get("tightest_um")) + " µm" + _at(st.get("tightest_at_mm")),
+        mean = st.get("width_mean_um", st.get("variation_mean_um"))
+        rows.append(("mean width (upper − lower)", _num(mean) + " µm <small>(the room a surface has, averaged over "
+                     "the footprint)</small>", False))
+        rng = st.get("width_range_um", st.get("variation_pv_um"))
+        if rng is not None:
+            rows.append(("width range (max − min)", _num(rng) + " µm", False))
+        rows.append(("loosest (widest)", _num(st.get("loosest_um")) + " µm" + _at(st.get("loosest_at_mm")), False))
+        rows.append(("tightest (narrowest)", _num(st.get("tightest_um")) + " µm" + _at(st.get("tightest_at_mm")),
                      (st.get("tightest_um") or 0) < 0))
-    if env == "guaranteed":
-        rows += _guaranteed_rows(bd, threshold)
-    if env != "guaranteed" and b.get("kind", "slope") == "slope":
+        sense = (summary or {}).get("surface_sense")
+        if sense:
+            rows.append(("as material", f"upper map: {html.escape(sense['upper'])}; lower map: "
+                         f"{html.escape(sense['lower'])} <small>(+ sag along local z = "
+                         f"{html.escape(sense['positive_sag'].split(' (')[0])})</small>", False))
+    nominal = by_ref.get(ref) if guaranteed else (by_ref.get("fixed") or (summary or {}).get("nominal_pv_waves"))
+    if nominal:
+        rows.append(("nominal max PV", f"{_num(nominal.get('max'))} λ {_ref(ref if guaranteed else 'fixed')}"
+                     + (f" <small>at field {html.escape(field_text(nominal.get('worst_field'), field_kind))}</small>"
+                        if nominal.get("worst_field") else ""), False))
+    if guaranteed:
+        rows += _guaranteed_rows(bd, threshold, field_kind)
+    if not guaranteed and b.get("kind", "slope") == "slope":
         s8 = [up.get("slope_rms_eq8_urad"), lo.get("slope_rms_eq8_urad")]
         bad = any(w.split(": ", 1)[-1].startswith("SlopeRMS") for w in bd.get("warnings", []))
         rows.append(("SlopeRMS Eq. 8 (upper / lower)", f"{_num(s8[0])} / {_num(s8[1])} µrad "
                      f"<small>(band {b['lo']:g}–{b['hi']:g})</small>", bad))
-    if env != "guaranteed":
+    if not guaranteed:
         rows.append(("SlopeRMS Eq. 6, map grid", f"{_num(up.get('slope_rms_eq6_urad'))} / "
                      f"{_num(lo.get('slope_rms_eq6_urad'))} µrad", False))
     fu, fl = up.get("forward_max_pv_waves"), lo.get("forward_max_pv_waves")
     if fu is not None or fl is not None:
-        rows.append(("forward max PV (upper / lower)", f"{_num(fu)} / {_num(fl)} λ <small>against W {fmt(threshold)} λ"
-                     "</small>", _over(fu, threshold) or _over(fl, threshold)))
-    if not unbounded and env != "guaranteed":
-        if st.get("worst_pv_waves") is not None:
-            rows.append(("envelope worst case", f"{_num(st['worst_pv_waves'])} λ <small>(real rays)</small>",
-                         _over(st["worst_pv_waves"], threshold * 1.01)))
-        elif st.get("envelope_worst_pv_waves") is not None:
+        worst_f = _forward_worst_field(bd)
+        rows.append(("forward max PV (upper / lower)", f"{_num(fu)} / {_num(fl)} λ <small>to chief (each surface "
+                     f"traced the normal way), against W {fmt(threshold)} λ"
+                     + (f"; worst at field {html.escape(field_text(worst_f, field_kind))}" if worst_f else "")
+                     + "</small>", _over(fu, threshold) or _over(fl, threshold)))
+    if not unbounded and not guaranteed:
+        if st.get("envelope_worst_pv_waves") is not None:
             w = st["envelope_worst_pv_waves"]
-            note = " <small>(first order; above W: not a guarantee)</small>" if w > threshold else \
-                " <small>(first order)</small>"
+            note = (" <small>fixed reference (first order); above W: not a guarantee</small>" if w > threshold else
+                    " <small>fixed reference (first order)</small>")
             rows.append(("envelope worst case", f"{_num(w)} λ{note}", w > threshold))
     if mc:
-        y = mc.get("yield_trials")
-        ref = mc.get("reference", "")
-        low = y is not None and mc.get("escape_rate") is None and float(y) < 0.9
-        rows.append(("Monte Carlo yield", f"{_pct(y)}{_interval(mc.get('yield_trials_interval'))} "
-                     f"<small>({mc.get('trials', '?')} trials, PV to the {html.escape(str(ref))} reference"
-                     + ("; below the paper's 90 %" if low else "") + ")</small>", low))
-        if mc.get("escape_rate") is not None:
-            rows.append(("escape rate (accepted, PV > W)", f"{_pct(mc['escape_rate'], 2)}"
-                         f"{_interval(mc.get('escape_rate_interval'))}", (mc["escape_rate"] or 0) > 0))
-        if mc.get("acceptance_rate") is not None:
-            rows.append(("acceptance rate", _pct(mc["acceptance_rate"]), False))
-        smp = mc.get("sampler")
-        if smp is not None:
-            rows.append(("sampler", html.escape(str(smp.get("method", smp) if isinstance(smp, dict) else smp)), False))
+        rows += _montecarlo_rows(mc)
     s90 = (mc or {}).get("traditional_sigma_90_um") if mc else None
     if s90 is None and trad:
         s90 = trad.get("sigma_90_um")
     if s90 is not None:
         iv = (mc or {}).get("traditional_sigma_90_interval_um") or (trad or {}).get("sigma_90_interval_um")
         rows.append(("traditional σ90", f"{_num(s90)} µm RMS{_interval(iv, pct=False)}", False))
-    if env == "guaranteed":
+    if guaranteed:
         rows.append(("time", f"{_num(bd.get('seconds'), 3)} s", False))
         return rows, unbounded
     conv = [up.get("converged"), lo.get("converged")]
@@ -299,31 +341,83 @@ def band_rows(bd: dict, threshold: float, mc: dict | None, trad: dict | None) ->
     return rows, unbounded
 
 
-def _guaranteed_rows(bd: dict, threshold: float) -> list:
+def _forward_worst_field(bd: dict):
+    rows = [r for r in bd.get("forward_check") or [] if isinstance(r, dict)]
+    fin = [r for r in rows if r.get("pv_waves") is not None and math.isfinite(float(r["pv_waves"]))]
+    if not fin:
+        return None
+    r = max(fin, key=lambda r: float(r["pv_waves"]))
+    return [r.get("field_x"), r.get("field_y")]
+
+
+def _montecarlo_rows(mc: dict) -> list:
+    """The Monte Carlo of a band: for the band sampler acceptance, escape and process yield side
+    by side, each with its count and Wilson interval; for the stress sampler the yield with its
+    count, interval and reference."""
+    rows = []
+    ref = html.escape(str(mc.get("reference", "")))
+    n = int(mc.get("trials") or 0)
+    smp = mc.get("sampler")
+    if mc.get("acceptance_rate") is not None or mc.get("accepted_trials") is not None:
+        n_acc = int(mc.get("accepted_trials", round((mc.get("acceptance_rate") or 0) * n)))
+        k_esc = int(mc.get("escaped_trials", round((mc.get("escape_rate") or 0) * n_acc)))
+        k_all = int(round(float(mc.get("process_yield") or 0.0) * n)) if mc.get("process_yield") is not None else None
+        rows.append(("Monte Carlo: accepted", _rate_html(n_acc, n, mc.get("acceptance_rate_interval"))
+                     + " <small>inside the envelope at every check point</small>", False))
+        few = 0 < n_acc < 30
+        rows.append(("Monte Carlo: escape", _rate_html(k_esc, n_acc, mc.get("escape_rate_interval"), 2)
+                     + f" <small>accepted trials with PV &gt; W, {ref} reference"
+                     + ("; few accepted trials: read the interval" if few else "") + "</small>",
+                     k_esc > 0 or n_acc == 0))
+        if k_all is not None:
+            rows.append(("Monte Carlo: process yield", _rate_html(k_all, n, mc.get("process_yield_interval"))
+                         + " <small>every drawn error, without the specification</small>", False))
+    else:
+        y = mc.get("yield_trials")
+        k = mc.get("passing_trials", None if y is None else round(float(y) * n))
+        low = y is not None and float(y) < 0.9
+        rows.append(("Monte Carlo yield", (_rate_html(k, n, mc.get("yield_trials_interval")) if k is not None else "–")
+                     + f" <small>worst field PV ≤ W, {ref} reference"
+                     + ("; below the paper's 90 %" if low else "") + "</small>", low))
+    if smp is not None:
+        rows.append(("sampler", html.escape(str(smp.get("method", smp) if isinstance(smp, dict) else smp)), False))
+    return rows
+
+
+def _guaranteed_rows(bd: dict, threshold: float, field_kind: str = "angle") -> list:
     """The rows only a guaranteed band has: what was admissible, its certified and real-ray worst
-    cases, and what the envelope is compared with (the class alone, S*, t0)."""
+    cases (on the class's reference, with the worst field), and what the envelope is compared with
+    (the class alone, S*, t0)."""
+    from ..analysis.readout import field_text
+
     st = bd.get("stats", {})
     cls = bd.get("error_class") or {}
+    ref = st.get("reference") or "fixed"
     rows = []
     cap = cls.get("cap_value")
     what = (f"SlopeRMS ≤ {_num(cap * 1e6 if cap is not None else None)} µrad" if cls.get("cap") == "slope"
             else "the band's terms, no cap")
     rows.append(("admissible errors", f"{what} <small>(alignment {html.escape(str(st.get('alignment')))}, "
-                 f"PV on the {html.escape(str(st.get('reference')))} reference)</small>", False))
+                 f"PV on the {html.escape(str(ref))} reference)</small>", False))
+    wf = st.get("worst_pv_field")
+    at = f"; worst field {html.escape(field_text(wf, field_kind))}" if wf else ""
     if not st.get("unbounded") and st.get("envelope_exists") is not False:
-        rows.append(("worst PV inside the envelope", f"{_num(st.get('worst_pv_waves'))} λ <small>(real rays; "
-                     f"certified first order ≤ {_num(st.get('worst_pv_first_order_waves'))} λ)</small>",
+        rows.append(("worst PV inside the envelope", f"{_num(st.get('worst_pv_waves'))} λ {_ref(ref)} <small>(real "
+                     f"rays; certified first order ≤ {_num(st.get('worst_pv_first_order_waves'))} λ{at})</small>",
                      _over(st.get("worst_pv_waves"), threshold * 1.01)))
-    rows.append(("worst PV of the band alone", f"{_num(st.get('class_worst_pv_waves'))} λ <small>(no envelope, "
-                 "first order)</small>", False))
+    elif st.get("unbounded") and wf:
+        rows.append(("worst field", html.escape(field_text(wf, field_kind)), False))
+    rows.append(("worst PV of the band alone", f"{_num(st.get('class_worst_pv_waves'))} λ {_ref(ref)} <small>(no "
+                 "envelope, first order)</small>", False))
     if st.get("slope_star_urad") is not None:
         rows.append(("S* (any error passes below)", f"{_num(st.get('slope_star_urad'))} µrad", False))
     if st.get("threshold_prime_waves") is not None:
-        rows.append(("W′ of the envelope", f"{_num(st.get('threshold_prime_waves'))} λ", False))
+        rows.append(("W′ of the envelope", f"{_num(st.get('threshold_prime_waves'))} λ {_ref(ref)}", False))
     rows.append(("constant tolerance t0", f"± {_num(st.get('constant_tolerance_t0_um'))} µm <small>(no point of "
                  "the map is tighter)</small>", False))
-    if st.get("margin_waves"):
-        rows.append(("margin for the real-ray check", f"{_num(st.get('margin_waves'))} λ", False))
+    if st.get("margin_waves") is not None:
+        rows.append(("margin for the real-ray check", f"{_num(st.get('margin_waves'))} λ <small>(W − W′, reserved "
+                     "for what first order leaves out)</small>", False))
     return rows
 
 
@@ -334,9 +428,10 @@ def _over(v, limit) -> bool:
         return False
 
 
-def _card(bd: dict, threshold: float, mc: dict | None, trad: dict | None, anchor: str) -> str:
+def _card(bd: dict, threshold: float, mc: dict | None, trad: dict | None, anchor: str, summary: dict | None = None,
+          field_kind: str = "angle") -> str:
     esc = html.escape
-    rows, unbounded = band_rows(bd, threshold, mc, trad)
+    rows, unbounded = band_rows(bd, threshold, mc, trad, summary, field_kind)
     trusted = bd.get("stats", {}).get("trusted", not bd.get("warnings"))
     badge = '<span class="badge ok">solved within its bounds</span>' if trusted else '<span class="badge bad">NOT TRUSTED</span>'
     if unbounded:
@@ -345,7 +440,7 @@ def _card(bd: dict, threshold: float, mc: dict | None, trad: dict | None, anchor
            f'</a>{badge}</h3>']
     if unbounded:
         out.append(f'<div class="pass">Any error of this band passes: worst PV {_num(bd["stats"].get("worst_pv_waves"))} λ '
-                   f'≤ W {fmt(threshold)} λ</div>')
+                   f'≤ W {fmt(threshold)} λ ({esc(str(bd["stats"].get("reference") or "fixed"))} reference)</div>')
     out.append('<table class="kv">')
     for k, v, bad in rows:
         out.append(f'<tr><td class="k">{esc(k)}</td><td class="v{" bad" if bad else ""}">{v}</td></tr>')
@@ -407,36 +502,58 @@ def run_report(run_dir, summary: dict, figures: dict, montecarlo: dict | None = 
         trad = montecarlo.get("traditional")
     bands = summary.get("bands", [])
     keys = [Band(float(bd["band"]["lo"]), float(bd["band"]["hi"]), bd["band"].get("kind", "slope")).key for bd in bands]
-    name = inp.get("system") or "system"
+    name = inp.get("system") or Path(str(inp.get("source") or "system")).stem or "system"
     label = inp.get("surface_label") or ""
     title = f"{name} — surface {inp.get('surface')}{' (' + label + ')' if label else ''}: tolerance bands"
     kind = inp.get("band_kind", "slope")
+    fkind = summary.get("field_type") or "angle"
     band_list = ", ".join(_band_label(bd["band"]) for bd in bands)
+    guaranteed = inp.get("envelope") == "guaranteed"
     parts = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
              '<meta name="viewport" content="width=device-width, initial-scale=1">',
              f"<title>{esc(title)}</title>", f"<style>{_CSS}</style>", "</head>", "<body>", "<main>",
              f"<h1>{esc(title)}</h1>",
              '<p class="facts">How far the analyzed surface may deviate upwards (upper) and downwards (lower) '
              'from its nominal shape, per band of errors, while every field keeps its wavefront PV within W; the '
-             'variation is upper − lower, the room a fabricated surface has at each point.'
+             'width is upper − lower, the room a fabricated surface has at each point.'
              + (' <b>Guaranteed envelope</b>: every error of the band that lies between the maps at every point of '
                 'the footprint keeps every field within W (alignment ' + esc(str(inp.get("alignment"))) + ': '
-                'compare the measured surface less what the assembly sets).' if inp.get("envelope") == "guaranteed"
-                else ' <b>Paper envelope</b> (Eqs. 3–5, least squares): to first order upper − lower is the piston '
+                'compare the measured surface less what the assembly sets; the conditions are under each band).'
+                if guaranteed else
+                ' <b>Paper envelope</b> (Eqs. 3–5, least squares): to first order upper − lower is the piston '
                 'λW/|g| in every band, and a surface between the maps can exceed W (see "envelope worst case").')
              + '</p>']
-    nominal = summary.get("nominal_pv_waves", {})
+    from ..analysis.readout import field_text, map_group_sentences, sense_sentence
+
+    by_ref = summary.get("nominal_pv_by_reference") or {}
+    nominal = by_ref.get("fixed") or summary.get("nominal_pv_waves", {})
+    refs = sorted({str(bd.get("stats", {}).get("reference")) for bd in bands if bd.get("stats", {}).get("reference")})
+    nom_txt = f'nominal max PV {_num(nominal.get("max"))} λ on the fixed reference (to chief)'
+    if nominal.get("worst_field"):
+        nom_txt += f' at field {esc(field_text(nominal["worst_field"], fkind))}'
+    for r in refs:
+        if r != "fixed" and r in by_ref:
+            nom_txt += (f', {_num(by_ref[r]["max"])} λ on the {esc(r)} reference (the bands\' reference'
+                        + (f', at field {esc(field_text(by_ref[r]["worst_field"], fkind))}'
+                           if by_ref[r].get("worst_field") else "") + ")")
     parts.append(f'<p class="facts"><b>W = {fmt(W)} λ PV</b> at λ = {fmt(inp.get("wavelength_um"), 4)} µm · '
-                 f'nominal max PV {_num(nominal.get("max"))} λ · <b>bands</b> ({esc(kind)}'
+                 f'{nom_txt} · <b>bands</b> ({esc(kind)}'
                  f'{", SlopeRMS Eq. 8" if kind == "slope" else ", cycles per footprint diameter"}): {esc(band_list)}</p>')
-    parts.append(f'<p class="facts">{inp.get("n_fields")} fields ({esc(str(inp.get("fields")))}) × '
+    nf = inp.get("n_fields")
+    parts.append(f'<p class="facts">{nf} field{"" if nf == 1 else "s"} ({esc(str(inp.get("fields")))}) × '
                  f'{inp.get("rays_per_field")} rays ({esc(str(inp.get("pupil")))}) · basis {esc(str(inp.get("basis")))} '
                  f'({inp.get("terms")} terms) · '
                  + (f'guaranteed envelope, alignment {esc(str(inp.get("alignment")))}'
-                    if inp.get("envelope") == "guaranteed" else
+                    if guaranteed else
                     f'{esc(str(inp.get("formulation")))} / {esc(str(inp.get("solver")))} · '
                     f'method {esc(str(inp.get("method")))}')
                  + f' · source {esc(str(inp.get("source")))}</p>')
+    sense = summary.get("surface_sense")
+    if sense:
+        parts.append(f'<div class="sense"><b>Sign as material:</b> {esc(sense_sentence(sense))}. The upper map is '
+                     f'{esc(sense["upper"])}, the lower map {esc(sense["lower"])} (sketch under "System").</div>')
+    for line in map_group_sentences(bands):
+        parts.append(f'<div class="note"><b>Identical maps:</b> {esc(line)}.</div>')
     for n in notes:
         parts.append(f'<div class="note">{esc(str(n))}</div>')
     for bd in bands:
@@ -446,7 +563,7 @@ def run_report(run_dir, summary: dict, figures: dict, montecarlo: dict | None = 
                          + "".join(f"<li>{esc(w)}</li>" for w in ws) + "</ul></div>")
     parts.append('<div class="cards">')
     for bd, key in zip(bands, keys):
-        parts.append(_card(bd, W, mc_by_key.get(key), trad, f"band-{key}"))
+        parts.append(_card(bd, W, mc_by_key.get(key), trad, f"band-{key}", summary, fkind))
     parts.append("</div>")
     nav = ['<a href="#system">system and footprint</a>'] + [
         f'<a href="#band-{k}">band {esc(_band_label(bd["band"]))}</a>' for bd, k in zip(bands, keys)]
@@ -461,37 +578,54 @@ def run_report(run_dir, summary: dict, figures: dict, montecarlo: dict | None = 
     parts.append(_figure(figures.get("footprint"), "Beam outline of every field on the analyzed surface, its clear "
                          "aperture, and the map grid points on the footprint"))
     parts.append(_figure(figures.get("field_map"), "Nominal wavefront: RMS over the field of view (PV to chief)"))
+    parts.append(_figure(figures.get("sense"), "The analyzed surface's local frame: where the light comes from, the "
+                         "material side, and what a + and a − sag change (toward the upper and the lower map) mean "
+                         "as material" + (f" — {sense_sentence(sense)}" if sense else "")))
     parts.append("</div>")
 
     # --- per band ----------------------------------------------------------------------------
     bfigs = figures.get("bands", {})
+    from ..analysis.readout import conditions
+
     for bd, key in zip(bands, keys):
         f = bfigs.get(key, {})
         st = bd.get("stats", {})
         parts.append(f'<h2 id="band-{key}">Band {esc(_band_label(bd["band"]))}</h2>')
+        parts.append("<h3>What this result holds under</h3><table class=\"cond\">")
+        parts += [f'<tr><td class="k">{esc(k)}</td><td>{esc(v)}</td></tr>' for k, v in conditions(summary, bd)]
+        parts.append("</table>")
         parts.append('<div class="grid2">')
-        parts.append(_card(bd, W, mc_by_key.get(key), trad, f"band-{key}"))
+        parts.append(_card(bd, W, mc_by_key.get(key), trad, f"band-{key}", summary, fkind))
         parts.append('<div class="figs">')
         if st.get("unbounded"):
             parts.append(f'<div class="pass">Any error of this band passes (worst PV {_num(st.get("worst_pv_waves"))} λ '
-                         f'≤ W {fmt(W)} λ): there is no envelope to draw.</div>')
+                         f'≤ W {fmt(W)} λ, {esc(str(st.get("reference") or "fixed"))} reference): there is no envelope '
+                         'to draw.</div>')
+        elif st.get("envelope_exists") is False:
+            parts.append('<div class="warn">No envelope exists for this band: the nominal system alone is above W.</div>')
         else:
-            parts.append(_figure(f.get("maps"), "Upper and lower permissible surfaces and their difference (the "
-                                 "variation); bottom row: the same with piston removed, on one symmetric scale",
-                                 wide=True))
-        parts.append(_figure(f.get("forward"), "Forward check: PV per field of each band surface against W"))
+            parts.append(_figure(f.get("maps"), "Upper and lower permissible surfaces and their width (upper − lower); "
+                                 "right: the same less their mean, on one symmetric scale"
+                                 + (f" — {sense_sentence(sense)}" if sense else ""), wide=True))
+        fwd_cap = ("Forward check: per field the worst error of the band found inside the envelope, traced with real "
+                   f"rays (PV on the {st.get('reference') or 'fixed'} reference), against W" if st.get("envelope") ==
+                   "guaranteed" else "Forward check: PV to chief per field of each band surface, traced the normal "
+                   "way, against W")
+        parts.append(_figure(f.get("forward"), fwd_cap))
         parts.append(_figure(f.get("zernike"), "Zernike content of the upper and lower surfaces"))
-        parts.append(_figure(f.get("mc"), "Monte Carlo: worst-field PV histogram and CDF against W"))
+        parts.append(_figure(f.get("mc"), "Monte Carlo: worst-field PV histogram and CDF against W (rates with their "
+                             "counts and 95 % intervals)"))
         parts.append(_figure(f.get("mc_vs_traditional"), "Monte Carlo: this band against the traditional tolerance"))
         parts.append("</div></div>")
     if figures.get("sweep") or figures.get("traditional"):
         parts.append('<h2 id="sweep">Across the bands</h2><div class="figs">')
-        parts.append(_figure(figures.get("sweep"), "Surface variation against SlopeRMS over the bands"))
+        parts.append(_figure(figures.get("sweep"), "Envelope width against the band (shaded: unbounded bands, which "
+                             "have no map)"))
         parts.append(_figure(figures.get("traditional"), "Traditional irregularity tolerance at σ90: Monte Carlo PV"))
         parts.append("</div>")
 
-    # --- raw inputs and provenance -----------------------------------------------------------
-    parts.append('<details id="raw"><summary>Inputs, provenance and every number of summary.yaml</summary>')
+    # --- inputs and provenance (printed: a shop needs them for traceability) ------------------
+    parts.append('<section class="raw" id="raw"><h2>Inputs and provenance</h2>')
     for head, d in (("Inputs", inp), ("Provenance", summary.get("provenance", {})),
                     ("Footprint (basis normalization)", summary.get("footprint", {}))):
         rows = _flatten(d)
@@ -502,9 +636,12 @@ def run_report(run_dir, summary: dict, figures: dict, montecarlo: dict | None = 
         parts.append("<h3>Monte Carlo settings</h3><table class=\"raw\">")
         parts += [f'<tr><td>{esc(k)}</td><td class="m">{esc(v)}</td></tr>'
                   for k, v in _flatten({k: montecarlo.get(k) for k in ("settings", "reference", "threshold_waves",
-                                                                       "fields", "rays_per_field", "created")})]
+                                                                       "fields", "rays_per_field", "ray_set",
+                                                                       "analysis_inputs_hash", "created")})]
         parts.append("</table>")
-    parts.append("<h3>summary.yaml, flattened</h3><table class=\"raw\">")
+    parts.append("</section>")
+    parts.append('<details id="all"><summary>Every number of summary.yaml (flattened)</summary>')
+    parts.append("<table class=\"raw\">")
     parts += [f'<tr><td>{esc(k)}</td><td class="m">{esc(v)}</td></tr>' for k, v in _flatten(summary)]
     parts.append("</table></details>")
     prov = summary.get("provenance", {})

@@ -60,21 +60,35 @@ def _extreme(X, Y, V, fn):
     return float(V.flat[i]), float(X.flat[i]), float(Y.flat[i])
 
 
-def variation_maps(csv_path, path, title: str = "", piston_removed: bool = False) -> Path:
-    """Upper, lower and variation (upper − lower) maps over the footprint, in µm.
+def _material(sense: dict | None, sign: str) -> str:
+    """"less material" / "more material" (the short form) for a + or − sag change."""
+    if not sense:
+        return ""
+    text = sense.get("positive_sag" if sign == "+" else "negative_sag", "")
+    return text.split(" (")[0]
+
+
+def variation_maps(csv_path, path, title: str = "", piston_removed: bool = False, sense: dict | None = None) -> Path:
+    """Upper, lower and width (upper − lower) maps over the footprint, in µm.
 
     Reads a map CSV (columns ``x_mm, y_mm, upper_um, lower_um, variation_um``; a square regular
-    grid over the footprint in the surface's local x, y, NaN outside, rows in C order). Three
-    panels, each with its colour bar: the upper and the lower permissible surfaces share one
-    symmetric diverging scale (so they compare directly); the variation map is diverging about 0
-    when it crosses zero (the zero line is contoured) and sequential otherwise. The loosest (max)
-    and tightest (min) variation points are marked and their values and positions listed. The
-    variation statistics in the title are over the grid points inside the footprint (an
-    area-uniform sample): mean, RMS about zero, PV.
+    grid over the footprint in the surface's local x, y, NaN outside, rows in C order). Each map
+    has its colour bar: the upper and the lower permissible surfaces share one symmetric
+    diverging scale (so they compare directly); the width map (the room a surface has, upper −
+    lower) is diverging about 0 when it crosses zero (the zero line is contoured) and sequential
+    otherwise. The loosest (max) and tightest (min) width points are marked and listed. The width
+    statistics in the title are over the grid points inside the footprint (an area-uniform
+    sample): mean, RMS, range.
 
-    ``piston_removed``: a second row with the same three maps less their mean over the footprint,
-    all three on ONE colour scale symmetric about zero, so the shapes compare at their true size
-    (a variation that is nearly a constant shows as nearly white, as it is).
+    ``sense`` (summary.yaml ``surface_sense``, :func:`surfvar.analysis.readout.surface_sense`):
+    what a + and a − sag change mean as material on this surface; every map's colour bar and
+    title say it (the upper map as "material removed" or "added", the lower map the other).
+
+    ``piston_removed``: the same three maps less their mean over the footprint beside them, on ONE
+    colour scale symmetric about zero, so the shapes compare at their true size (a width that is
+    nearly constant shows as nearly white, as it is). The figure is then three rows (upper,
+    lower, width) of two maps (as they are | less their mean), 9 × 11.5 in, so that printed at
+    the width of an A4 or Letter page its labels stay 8 pt or larger.
 
     Returns
     -------
@@ -83,20 +97,34 @@ def variation_maps(csv_path, path, title: str = "", piston_removed: bool = False
     g = read_map_grid(csv_path)
     X, Y = g["x_mm"], g["y_mm"]
     U, L, V = g["upper_um"], g["lower_um"], g["variation_um"]
-    rows = 2 if piston_removed else 1
-    fig = new_figure(16.0, 5.3 if rows == 1 else 10.2)
-    axes = [fig.add_subplot(rows, 3, i + 1) for i in range(3)]
+    plus, minus = _material(sense, "+"), _material(sense, "-")
+    mat = f" — + {plus}, − {minus}" if sense else ""
+    if piston_removed:
+        fig = new_figure(9.0, 11.5)
+        axes = [fig.add_subplot(3, 2, 1), fig.add_subplot(3, 2, 3), fig.add_subplot(3, 2, 5)]
+        flat_axes = [fig.add_subplot(3, 2, 2), fig.add_subplot(3, 2, 4), fig.add_subplot(3, 2, 6)]
+        fs, tick = 10, 9
+    else:
+        fig = new_figure(13.0, 4.8)
+        axes = [fig.add_subplot(1, 3, i + 1) for i in range(3)]
+        flat_axes = []
+        fs, tick = 9, 8
     lo, hi = symmetric_limits(U, L)
-    for ax, Z, name in ((axes[0], U, "upper permissible surface"), (axes[1], L, "lower permissible surface")):
+    up_means = f" ({sense['upper']})" if sense else ""
+    lo_means = f" ({sense['lower']})" if sense else ""
+    for ax, Z, name in ((axes[0], U, f"upper permissible surface{up_means}"),
+                        (axes[1], L, f"lower permissible surface{lo_means}")):
         im = grid_image(ax, X, Y, Z, cmap=DIVERGING, vmin=lo, vmax=hi)
-        colorbar(fig, im, ax, "sag change (µm)")
+        cb = colorbar(fig, im, ax, "sag change, local +z (µm)" + (f"\n+ {plus} / − {minus}" if sense else ""))
+        cb.ax.tick_params(labelsize=tick)
         fin = Z[np.isfinite(Z)]
         stats = f"range {fmt(fin.min())} … {fmt(fin.max())} µm" if fin.size else "no data"
-        ax.set_title(f"{name}\n{stats}", fontsize=9)
+        ax.set_title(f"{name}\n{stats}", fontsize=fs)
     ax = axes[2]
     style = map_style(V)
     im = grid_image(ax, X, Y, V, **style)
-    colorbar(fig, im, ax, "variation = upper − lower (µm)")
+    cb = colorbar(fig, im, ax, "width = upper − lower (µm)")
+    cb.ax.tick_params(labelsize=tick)
     ext = float(max(np.ptp(X), np.ptp(Y)))
     vmax = _extreme(X, Y, V, np.nanargmax)
     vmin = _extreme(X, Y, V, np.nanargmin)
@@ -108,7 +136,7 @@ def variation_maps(csv_path, path, title: str = "", piston_removed: bool = False
                    linewidths=1.0, linestyles="--")
         from matplotlib.lines import Line2D
 
-        handles.append(Line2D([], [], color="k", ls="--", lw=1.0, label="variation = 0"))
+        handles.append(Line2D([], [], color="k", ls="--", lw=1.0, label="width = 0"))
     if np.isfinite(vmax[0]):
         h1, = ax.plot([vmax[1]], [vmax[2]], marker="^", ms=10, mfc="white", mec="k", ls="none",
                       clip_on=False, zorder=5,
@@ -117,36 +145,35 @@ def variation_maps(csv_path, path, title: str = "", piston_removed: bool = False
                       clip_on=False, zorder=5,
                       label=f"tightest {fmt(vmin[0])} µm at ({_mm(vmin[1], ext)}, {_mm(vmin[2], ext)}) mm")
         handles = [h1, h2] + handles
-        fig.legend(handles=handles, loc="outside lower right", ncol=len(handles), fontsize=8,
+        fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 2), fontsize=fs - 1,
                    frameon=False)
     if fin.size:
         stats = (f"mean {fmt(fin.mean())} µm, RMS {fmt(math.sqrt(np.mean(fin ** 2)))} µm, "
-                 f"PV {fmt(np.ptp(fin))} µm")
+                 f"range {fmt(np.ptp(fin))} µm")
         if crosses:
             stats += f"\ncrosses zero: {100.0 * np.mean(fin < 0):.1f} % of the footprint < 0"
     else:
         stats = "no data"
     scale_note = "" if style["cmap"] == DIVERGING else "\n(colour scale from the map's minimum)" if piston_removed else ""
-    ax.set_title(f"surface variation\n{stats}{scale_note}", fontsize=9)
+    ax.set_title(f"width (the room a surface has)\n{stats}{scale_note}", fontsize=fs)
     if piston_removed:
         flat = []
         for Z in (U, L, V):
             fin_z = Z[np.isfinite(Z)]
             flat.append(Z - (fin_z.mean() if fin_z.size else 0.0))
         plo, phi = symmetric_limits(*flat)
-        names = ("upper, piston removed", "lower, piston removed", "variation, piston removed")
-        for i, (Z, name) in enumerate(zip(flat, names)):
-            a = fig.add_subplot(rows, 3, 4 + i)
+        names = ("upper less its mean", "lower less its mean", "width less its mean")
+        for i, (Z, name, a) in enumerate(zip(flat, names, flat_axes)):
             im = grid_image(a, X, Y, Z, cmap=DIVERGING, vmin=plo, vmax=phi)
             fz = Z[np.isfinite(Z)]
             rms = math.sqrt(float(np.mean(fz ** 2))) if fz.size else math.nan
-            a.set_title(f"{name}\nRMS {fmt(rms)} µm, PV {fmt(np.ptp(fz) if fz.size else math.nan)} µm", fontsize=9)
-            if i == 2:
-                colorbar(fig, im, a, "sag change less its mean (µm), one scale for the row")
-            axes.append(a)
-    for a in axes:
+            a.set_title(f"{name}\nRMS {fmt(rms)} µm, PV {fmt(np.ptp(fz) if fz.size else math.nan)} µm", fontsize=fs)
+            cb = colorbar(fig, im, a, "less its mean (µm), one scale")
+            cb.ax.tick_params(labelsize=tick)
+    for a in axes + flat_axes:
         a.set_aspect("equal")
-        a.set_xlabel("x (mm, surface local)")
-        a.set_ylabel("y (mm, surface local)")
-    fig.suptitle(title or f"Permissible surface variation — {Path(csv_path).name}", fontsize=11)
+        a.set_xlabel("x (mm, surface local)", fontsize=fs)
+        a.set_ylabel("y (mm, surface local)", fontsize=fs)
+        a.tick_params(labelsize=tick)
+    fig.suptitle((title or f"Permissible surface variation — {Path(csv_path).name}") + mat, fontsize=fs + 1)
     return save_png(fig, path)

@@ -19,17 +19,28 @@ def _threshold(value, who: str) -> float:
     return threshold
 
 
-def _read_pv(csv_path):
-    """(worst PV per trial (T,), per-(trial, field) PV (T, F) or None)."""
+def _read_pv(csv_path, with_drawn: bool = False):
+    """(worst PV per trial (T,), per-(trial, field) PV (T, F) or None); with ``with_drawn`` also
+    the worst PV of every drawn trial (the band sampler's CSV lists rejected ones too; None for a
+    CSV without an ``accepted`` column)."""
     df = read_csv(csv_path, ("trial", "worst_pv_waves"), "Monte Carlo trial")
     worst = numeric_column(df, "worst_pv_waves", csv_path)
     fcols = [c for c in df.columns if c.startswith("pv_f") and c[4:].isdigit()]
     fcols.sort(key=lambda c: int(c[4:]))
     per = np.column_stack([numeric_column(df, c, csv_path) for c in fcols]) if fcols else None
+    drawn = None
     if "accepted" in df.columns:      # the band sampler lists every drawn error: show the accepted ones
         keep = numeric_column(df, "accepted", csv_path) > 0
+        drawn = worst
         worst, per = worst[keep], (per[keep] if per is not None else None)
-    return worst, per
+    return (worst, per, drawn) if with_drawn else (worst, per)
+
+
+def _rate(k: int, n: int) -> str:
+    """"98.5 % (197 of 200; 95 % CI 96.1–99.6 %)": never a share without its count and interval."""
+    from ..analysis.readout import rate_text
+
+    return rate_text(k, n)
 
 
 def _yield(values: np.ndarray, threshold: float) -> tuple[float, int, int]:
@@ -73,7 +84,7 @@ def pv_histograms(csv_path, path, threshold: float, title: str = "") -> Path:
     Path
     """
     threshold = _threshold(threshold, "pv_histograms")
-    worst, per = _read_pv(csv_path)
+    worst, per, drawn = _read_pv(csv_path, with_drawn=True)
     y_w, k_w, n_w = _yield(worst, threshold)
     fig = new_figure(12.0, 4.8)
     ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
@@ -91,16 +102,23 @@ def pv_histograms(csv_path, path, threshold: float, title: str = "") -> Path:
     xs, ps = _ecdf(worst)
     ax2.step(xs, 100.0 * ps * (xs.size / n_w if n_w else 1.0), where="post", color="tab:blue", lw=1.5,
              label="worst field per trial")
-    text = [f"yield (worst field ≤ W_exp): {100 * y_w:.1f} % ({k_w}/{n_w})"]
+    if drawn is None:
+        text = [f"yield (worst field ≤ W_exp):\n  {_rate(k_w, n_w)}"]
+    else:
+        n_d = drawn.size
+        k_all = int(np.sum(np.isfinite(drawn) & (drawn <= threshold)))
+        text = [f"accepted (inside the envelope):\n  {_rate(n_w, n_d)}",
+                f"escape (accepted, PV > W_exp):\n  {_rate(n_w - k_w, n_w)}",
+                f"process yield (all drawn, PV ≤ W_exp):\n  {_rate(k_all, n_d)}"]
     if per is not None:
         y_p, k_p, n_p = _yield(per, threshold)
         xa, pa = _ecdf(per.ravel())
         ax2.step(xa, 100.0 * pa * (xa.size / n_p if n_p else 1.0), where="post", color="tab:green",
-                 lw=1.0, label=f"all (trial, field) pairs, {per.shape[1]} fields")
-        text.append(f"(trial, field) pairs ≤ W_exp: {100 * y_p:.1f} % ({k_p}/{n_p})")
+                 lw=1.0, label=f"all (trial, field) pairs, {per.shape[1]} field{'' if per.shape[1] == 1 else 's'}")
+        text.append(f"(trial, field) pairs ≤ W_exp:\n  {_rate(k_p, n_p)}")
     ax2.axvline(threshold, color="crimson", lw=1.5, ls="--")
     ax2.axhline(100.0 * y_w, color="tab:blue", lw=0.6, ls=":")
-    ax2.text(0.98, 0.04, "\n".join(text), transform=ax2.transAxes, ha="right", va="bottom", fontsize=9,
+    ax2.text(0.98, 0.04, "\n".join(text), transform=ax2.transAxes, ha="right", va="bottom", fontsize=8,
              bbox=dict(boxstyle="round", fc="white", ec="0.6", alpha=0.9))
     ax2.set_xlabel("wavefront PV (waves)")
     ax2.set_ylabel("cumulative share of trials (%)")
@@ -109,8 +127,9 @@ def pv_histograms(csv_path, path, threshold: float, title: str = "") -> Path:
     ax2.legend(fontsize=8, loc="center right")
     ax2.grid(True, lw=0.3, alpha=0.5)
     ax2.set_title("empirical CDF with the threshold", fontsize=9)
-    fig.suptitle(f"{title or 'Monte Carlo wavefront PV'} — W_exp = {fmt(threshold)} λ, "
-                 f"yield {100 * y_w:.1f} %", fontsize=11)
+    head = (f"yield {_rate(k_w, n_w)}" if drawn is None else
+            f"{n_w} of {drawn.size} drawn accepted; escape {_rate(n_w - k_w, n_w)}")
+    fig.suptitle(f"{title or 'Monte Carlo wavefront PV'} — W_exp = {fmt(threshold)} λ\n{head}", fontsize=10)
     return save_png(fig, path)
 
 
@@ -131,7 +150,7 @@ def pv_compare(csv_band, csv_traditional, path, threshold: float, title: str = "
     bins = _bins([r[1] for r in runs], threshold)
     for name, v, colour in runs:
         y, k, n = _yield(v, threshold)
-        lab = f"{name}: yield {100 * y:.1f} % ({k}/{n})"
+        lab = f"{name}: yield {_rate(k, n)}"
         ax1.hist(v[np.isfinite(v)], bins=bins, histtype="stepfilled", alpha=0.35, color=colour, label=lab)
         ax1.hist(v[np.isfinite(v)], bins=bins, histtype="step", color=colour, lw=1.2)
         xs, ps = _ecdf(v)

@@ -103,7 +103,8 @@ def sweep_curve(csv_path, path, title: str = "") -> Path:
 def _guaranteed_curve(df, num, kinds, path, title: str) -> Path:
     """The sweep of a guaranteed run: the envelope's width (RMS, loosest, tightest) against the
     band's upper edge — the SlopeRMS cap of its class (slope bands) or its upper frequency. Bands
-    that any error of theirs passes (unbounded) have no map: they are marked along the top."""
+    that any error of theirs passes (unbounded) have no map: they are a shaded span over their
+    interval, never a marker at some height (which would read as a width)."""
     x = num["band_hi"]
     unb = np.array([str(v).strip().lower() in ("true", "1") for v in df.get("unbounded", ["False"] * len(df))])
     rms = num["variation_rms_um"]
@@ -114,15 +115,27 @@ def _guaranteed_curve(df, num, kinds, path, title: str) -> Path:
     _curves(ax, x, ok, num, "width RMS (upper − lower)")
     top = float(np.nanmax(num["loosest_um"][ok])) * 1.15 if ok.size else 1.0
     if unb.any():
-        ax.plot(x[unb], np.full(int(unb.sum()), top), "^", color="tab:green", ms=9,
-                label="unbounded: any error of the band passes", zorder=4)
+        # no value to draw: a shaded span over each such band's interval, labelled, not a marker
+        # (a marker at some height would read as a width)
+        from matplotlib.patches import Patch
+
+        lo_e = num["band_lo"]
+        for i in np.flatnonzero(unb):
+            a = float(lo_e[i]) if np.isfinite(lo_e[i]) else 0.0
+            ax.axvspan(a, float(x[i]), color="tab:green", alpha=0.14, lw=0, zorder=0)
+        first, last = float(np.nanmin(np.where(unb, lo_e, np.inf))), float(np.nanmax(np.where(unb, x, -np.inf)))
+        ax.text(0.5 * (first + last), 0.5 * top, "unbounded:\nany error of\nthe band passes\n(no map)",
+                ha="center", va="center", fontsize=8, color="darkgreen", zorder=4)
+        ax.add_artist(ax.legend(handles=[Patch(color="tab:green", alpha=0.3, label="unbounded band (no map; not a value)")],
+                                fontsize=8, loc="upper right"))
     slope = all(k == "slope" for k in kinds)
     ax.set_xlabel("band's SlopeRMS cap, upper edge (µrad)" if slope else "band's upper frequency (cycles per diameter)")
     ax.set_ylabel("guaranteed envelope width (µm)")
     ax.set_ylim(0.0, top * 1.08)
     ax.set_xlim(0.0, 1.08 * max(float(np.nanmax(x)) if np.isfinite(x).any() else 1.0, 1e-9))
     ax.grid(True, lw=0.3, alpha=0.6)
-    ax.legend(fontsize=8, loc="lower left")
+    if ok.size:
+        ax.legend(fontsize=8, loc="lower left")
     ax.set_title(f"{title or 'Guaranteed envelope versus the band'}\n{len(df)} band(s); every error of a band "
                  "that lies between its maps keeps PV ≤ W", fontsize=9)
     return save_png(fig, path)

@@ -176,6 +176,8 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         "kind": "monte-carlo", "surfvar_version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "system": inputs.get("system"), "system_sha256": inputs["system_sha256"], "surface": ctx.k,
+        # the analysis these results belong to (a re-analysis with other inputs drops them)
+        "analysis_inputs_hash": (summary.get("provenance") or {}).get("inputs_hash"),
         "threshold_waves": W,
         "analysis_threshold_waves": float(inputs["threshold_waves"]),
         "fields": ctx.F, "rays_per_field": ctx.R, "wavelength_um": ctx.wavelength_um,
@@ -242,10 +244,37 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         elif "traditional" in previous and previous["traditional"].get("threshold_waves") == W \
                 and previous["traditional"].get("reference", "chief") == reference:
             annotate(doc["bands"], previous["traditional"])
+    if sampler == "band":
+        _record_band_reference(doc, system, ctx, ev_fields, ev_pupil)
     doc["seconds"] = time.perf_counter() - t_all
     result.summary = merged()
     atomic_write_text(mc_path, yaml.safe_dump(result.summary, sort_keys=False))
     return result
+
+
+def _record_band_reference(doc: dict, system, ctx, fields: str, pupil: str) -> None:
+    """The band sampler decides pass/fail on each band's class reference (``best-tilt`` or
+    ``fixed``), not on ``--reference``: record that as the run's ``reference`` (``per band`` when
+    the bands differ), keep the option as ``settings.reference_listed``, and state the nominal PV
+    on it, over the Monte Carlo's own ray set (``nominal_pv_by_reference`` gains ``best-tilt``:
+    the exact minimum over each field's tilt, :func:`surfvar.analysis.guarantee.best_tilt_pv`)."""
+    refs = sorted({str(bd.get("reference")) for bd in doc["bands"] if bd.get("reference")})
+    if not refs:
+        return
+    doc["settings"]["reference_listed"] = doc["settings"].get("reference")
+    doc["settings"]["reference"] = refs[0] if len(refs) == 1 else "per band"
+    doc["reference"] = doc["settings"]["reference"]
+    if "best-tilt" in refs:
+        from ..engine import prepare
+        from ..guarantee import best_tilt_pv
+
+        setup = prepare(system, ctx.k, fields, pupil, ctx.wavelength_um)
+        T = setup.T0.reshape(setup.F, setup.R)
+        bt = np.array([best_tilt_pv(T[f], setup.pupil.px, setup.pupil.py) for f in range(setup.F)]) / setup.wavelength_mm
+        doc["nominal_pv_by_reference"]["best-tilt"] = {"max": float(bt.max()), "mean": float(bt.mean())}
+    if len(refs) == 1:
+        doc["nominal_pv_waves"] = dict(doc["nominal_pv_by_reference"][refs[0]])
+        doc["pv_definition"] = doc["bands"][0].get("pv_definition", doc.get("pv_definition"))
 
 
 def record_figures(result: MonteCarloResult, paths: Sequence) -> None:

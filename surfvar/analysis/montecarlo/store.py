@@ -47,6 +47,12 @@ def load_run(run_dir) -> tuple[dict, object]:
     if system is None:
         raise InputError(f"{sp}: cannot load the analyzed system from inputs.source {source!r}: {errors[0]}")
     h = system_hash(system)
+    recorded_name = inputs.get("system")
+    if h != inputs.get("system_sha256") and recorded_name is not None and recorded_name != system.name:
+        # a run made before untitled prescriptions were named after their file recorded the name blank
+        renamed = system.with_changes(name=recorded_name)
+        if system_hash(renamed) == inputs.get("system_sha256"):
+            system, h = renamed, inputs["system_sha256"]
     if h != inputs.get("system_sha256"):
         raise InputError(f"{sp}: the system at {source!r} has changed since the analysis (sha256 {h[:12]}… "
                          f"!= recorded {str(inputs.get('system_sha256'))[:12]}…); re-run the analysis")
