@@ -47,7 +47,7 @@ without a map of the same field is fitted over the rays that pass the system's a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -60,7 +60,8 @@ from .zemax_conventions import CONVENTIONS, Convention, find_convention, load_co
 __all__ = ["Convention", "CONVENTIONS", "find_convention", "load_conventions", "export_kind",
            "zemax_pupil_coordinates", "RayRow", "RayTraceComparison", "WavefrontComparison", "ZernikeComparison",
            "compare_raytrace", "compare_wavefront_map", "compare_zernike_listing", "compare_files",
-           "without_apertures", "surfvar_wavefront"]
+           "without_apertures", "surfvar_wavefront", "check_match", "MISMATCH_IMAGE_MM", "MISMATCH_WAVES_RMS",
+           "MISMATCH_ZERNIKE_WAVES"]
 
 
 def _num(v: float):
@@ -163,6 +164,7 @@ class RayTraceComparison:
     rays: list                 # per ray: dict(hx, hy, px, py, wavelength_um, field_deg, pupil)
     rows: list[RayRow]
     unmatched: list[int]       # Zemax surfaces without a surfvar counterpart (listed, not compared)
+    mismatch: list = field(default_factory=list)   # why the export describes another system (check_match)
 
     @property
     def max_position_error(self) -> float:
@@ -178,6 +180,7 @@ class RayTraceComparison:
 
     def to_json(self) -> dict:
         return {"kind": "raytrace", "source": self.source, "convention": self.convention.to_json(),
+                "mismatch": list(self.mismatch),
                 "rays": self.rays, "max_d_xyz_mm": self.max_position_error,
                 "max_d_cosines": self.max_direction_error, "max_d_path_mm": self.max_path_error,
                 "unmatched_zemax_surfaces": self.unmatched, "rows": [r.to_json() for r in self.rows]}
@@ -319,6 +322,7 @@ class WavefrontComparison:
     pointwise_max: float
     exit_pupil_distance_mm: float
     exit_pupil_diameter_mm: float | None
+    mismatch: list = field(default_factory=list)
 
     @property
     def max_coefficient_error(self) -> float:
@@ -327,6 +331,7 @@ class WavefrontComparison:
 
     def to_json(self) -> dict:
         return {"kind": "wavefront", "source": self.source, "convention": self.convention.name,
+                "mismatch": list(self.mismatch),
                 "field_deg": list(self.field_deg), "wavelength_um": self.wavelength_um,
                 "n_points": self.n_points, "stride": self.stride, "tilt_removed": self.tilt_removed,
                 "zernike": [{"j": j + 1, "zemax": float(a), "surfvar": float(b), "diff": float(b - a)}
@@ -395,12 +400,14 @@ class ZernikeComparison:
     surfvar_coefficients: np.ndarray
     zemax_stats: dict
     surfvar_stats: dict
+    mismatch: list = field(default_factory=list)
 
     def max_coefficient_error(self, j_min: int = 4) -> float:
         return float(np.abs(self.surfvar_coefficients[j_min - 1:] - self.zemax_coefficients[j_min - 1:]).max())
 
     def to_json(self) -> dict:
         return {"kind": "zernike", "source": self.source, "convention": self.convention.name,
+                "mismatch": list(self.mismatch),
                 "field_deg": list(self.field_deg), "wavelength_um": self.wavelength_um, "domain": self.domain,
                 "n_points": self.n_points,
                 "zernike": [{"j": j + 1, "zemax": float(a), "surfvar": float(b), "diff": float(b - a)}
@@ -447,17 +454,112 @@ def compare_zernike_listing(system: OpticalSystem, listing, convention: Conventi
 
 
 # --------------------------------------------------------------------------------------------
+# is it the same system at all?
+# --------------------------------------------------------------------------------------------
+
+#: A ray landing farther than this from OpticStudio's point on the last matched surface (mm) says
+#: the export was made from another system (the same system agrees to ~1e-6 mm,
+#: tests/test_zemax_agreement.py).
+MISMATCH_IMAGE_MM = 0.01
+#: The same for a wavefront map: the pointwise difference RMS (waves; the same system: ~1e-6).
+MISMATCH_WAVES_RMS = 0.01
+#: And for a Zernike listing: the largest coefficient difference, j >= 4 (waves; the same system:
+#: ≤ 3e-3 on a 256 x 256 grid without the map's mask).
+MISMATCH_ZERNIKE_WAVES = 0.05
+
+
+def _field_extent(system: OpticalSystem) -> float:
+    """The largest |field| of the system's own fields (degrees; 0 when the file gives none but the axis)."""
+    if getattr(system, "field_type", "angle") != "angle":
+        return math.nan
+    return max((math.hypot(f.x, f.y) for f in system.fields), default=0.0)
+
+
+def check_match(system: OpticalSystem, result, check_wavelength: bool = True) -> list[str]:
+    """Why ``result`` (a comparison of ``system`` with an export) says the export was made from
+    another system; empty when nothing does. A difference this size is not an inaccuracy of either
+    program: the same system agrees to ~1e-6 mm and ~1e-6 waves.
+
+    * wavelength: the export's is none of the system's (``check_wavelength``; a batoid file states
+      none, so its assumed wavelength is no evidence);
+    * field: the export's field lies beyond the system's own fields (by more than 5 %; systems
+      whose file gives only the axis are not checked);
+    * surface count: a ray-trace export ends before the last surface the convention maps;
+    * image point: a ray lands farther than :data:`MISMATCH_IMAGE_MM` from OpticStudio's point on
+      the last matched surface (the chief ray's image point when the export traces it);
+    * wavefront: the pointwise difference RMS of a map above :data:`MISMATCH_WAVES_RMS`, or a
+      Zernike coefficient (j >= 4) off by more than :data:`MISMATCH_ZERNIKE_WAVES`.
+    """
+    out: list[str] = []
+    wls = [float(w.um) for w in getattr(system, "wavelengths", ())]
+    ext = _field_extent(system)
+
+    def wavelength(um: float, what: str) -> None:
+        if check_wavelength and wls and not any(math.isclose(um, w, rel_tol=1e-6, abs_tol=1e-7) for w in wls):
+            out.append(f"wavelength: the export is at {um:g} µm, none of the system's ({', '.join(f'{w:g}' for w in wls)} "
+                       f"µm){what}")
+
+    def field_check(fx: float, fy: float) -> None:
+        r = math.hypot(fx, fy)
+        if math.isfinite(ext) and ext > 0 and r > 1.05 * ext + 1e-9:
+            out.append(f"field: the export's field ({fx:.4g}°, {fy:.4g}°) lies beyond the system's own fields "
+                       f"(largest {ext:.4g}°)")
+
+    if isinstance(result, RayTraceComparison):
+        for um in sorted({float(r["wavelength_um"]) for r in result.rays}):
+            wavelength(um, "")
+        for r in result.rays:
+            if "field_deg" in r:
+                field_check(*r["field_deg"])
+        conv_last = max((z for z, _ in result.convention.surfaces), default=0)
+        zmax = max([row.zemax_surface for row in result.rows] + list(result.unmatched) + [0])
+        if result.rows and conv_last > zmax and conv_last not in {row.zemax_surface for row in result.rows}:
+            out.append(f"surface count: the export lists surfaces up to {zmax}, the convention "
+                       f"{result.convention.name!r} maps surface {conv_last}")
+        if result.rows:
+            last = max(row.zemax_surface for row in result.rows)
+            for row in result.rows:
+                if row.zemax_surface != last:
+                    continue
+                d = float(np.linalg.norm(row.d_position))
+                if d > MISMATCH_IMAGE_MM:
+                    ray = result.rays[row.ray]
+                    chief = ray.get("px") == 0 and ray.get("py") == 0
+                    out.append(f"image point: ray {row.ray + 1}{' (the chief ray)' if chief else ''} lands {d:.4g} mm "
+                               f"from OpticStudio's point on surface {last} ({row.label}); the same system agrees to "
+                               "~1e-6 mm")
+    elif isinstance(result, WavefrontComparison):
+        wavelength(result.wavelength_um, "")
+        field_check(*result.field_deg)
+        if result.pointwise_rms > MISMATCH_WAVES_RMS:
+            out.append(f"wavefront: the maps differ by {result.pointwise_rms:.3g} λ RMS pointwise (Zemax RMS "
+                       f"{result.zemax_stats.get('rms_to_centroid', result.zemax_stats.get('rms_to_chief', math.nan)):.4g} "
+                       "λ); the same system agrees to ~1e-6 λ")
+    elif isinstance(result, ZernikeComparison):
+        wavelength(result.wavelength_um, "")
+        field_check(*result.field_deg)
+        d = result.max_coefficient_error(4)
+        if d > MISMATCH_ZERNIKE_WAVES:
+            out.append(f"wavefront: a Zernike coefficient (j >= 4) differs by {d:.3g} λ; the same system agrees to "
+                       "~1e-3 λ")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
 # files
 # --------------------------------------------------------------------------------------------
 
 def compare_files(system: OpticalSystem, paths: Sequence[Path | str],
-                  convention: str | Path | Convention | None = None, stride: int = 1) -> list:
+                  convention: str | Path | Convention | None = None, stride: int = 1,
+                  check_wavelength: bool = True) -> list:
     """Compare ``system`` with every export in ``paths``; a Zernike listing uses the mask of a
     wavefront map of the same field and wavelength among ``paths`` when there is one.
 
     ``convention``: None (the built-in conventions, chosen by each export's lens file), a
     built-in short name (that one for every export), a :class:`Convention`, or the path of a
-    convention file (its conventions, chosen by each export's lens file).
+    convention file (its conventions, chosen by each export's lens file). Each result's
+    ``mismatch`` lists why the export seems made from another system (:func:`check_match`;
+    ``check_wavelength=False`` for a system file that states no wavelength of its own).
     """
     forced, table, origin = resolve_conventions(convention)
     from .importers.zemax_analysis import read_wavefront_map, read_zernike_listing
@@ -486,4 +588,6 @@ def compare_files(system: OpticalSystem, paths: Sequence[Path | str],
             mask = next((o for k, _, o, _ in loaded if k == "wavefront" and tuple(o.field) == tuple(obj.field)
                          and math.isclose(o.wavelength_um, obj.wavelength_um)), None)
             out.append(compare_zernike_listing(system, obj, conv, mask_from=mask))
+    for r in out:
+        r.mismatch = check_match(system, r, check_wavelength=check_wavelength)
     return out

@@ -283,8 +283,12 @@ def test_cli_prints_acceptance_and_escape(run, capsys, monkeypatch):
         main(["montecarlo", str(run), "--band", UNBOUNDED, "--trials", "32", "--jobs", "1", "--no-figures"])
     out = capsys.readouterr()
     assert exc.value.code in (0, None), out.err
-    assert "accept %" in out.out and "escape 95% CI" in out.out
-    assert "100.0%" in out.out and "0.00%" in out.out
+    # acceptance, escape and process yield side by side, each with its count and Wilson interval
+    assert "accepted" in out.out and "escape (of accepted)" in out.out and "process yield" in out.out
+    from surfvar.analysis.montecarlo.stats import wilson_interval
+
+    hi = 100 * wilson_interval(0, 32)[1]
+    assert "100.0 % 32/32" in out.out and f"0.0 % 0/32 [0.0–{hi:.1f}]" in out.out
 
 
 def _analyze(tmp_path, bands, **kw):
@@ -373,3 +377,59 @@ def test_frequency_band_scales_to_the_envelopes_mean_half_width(tmp_path, setup)
     # only the band's terms: frequencies inside [2, 4]
     f = e.frequencies()
     assert np.all(A[:, (f < 2 - 1e-12) | (f > 4 + 1e-12)] == 0.0)
+
+
+STEEP = "0:30"      # a class that often exceeds W on its own: many drawn errors fail, some inside the envelope
+
+
+@pytest.mark.truth("round trip: acceptance, escape and process yield recounted from the trial CSV; a rejected "
+                   "trial that fails W re-traced with the exact tracer and an own tilt LP")
+def test_escapes_count_only_accepted_trials_when_rejected_ones_fail(tmp_path):
+    """Rejected trials that fail W must not count as escapes: the escape rate is over the accepted
+    trials (the specification's), the process yield over every drawn one. The premise — some
+    rejected trials fail W — is checked from the CSV and one of them re-traced independently, so a
+    count over all trials cannot pass."""
+    from surfvar.analysis.montecarlo.constants import BLOCK
+
+    run = _analyze(tmp_path, [STEEP])
+    res = mc.montecarlo(run, trials=64, seed=5, jobs=1)
+    bd = res.summary["bands"][0]
+    _, col, _ = _csv(run, "slope_0_30")
+    acc = col["accepted"] == 1
+    worst = col["worst_pv_waves"]
+    fail = ~(np.isfinite(worst) & (worst <= W))
+    n, n_acc = acc.size, int(acc.sum())
+    assert n == 64 and 8 <= n_acc < n
+    rejected_failing = np.flatnonzero(~acc & fail)
+    assert rejected_failing.size >= 3, "premise: some rejected trials fail W"
+    k_esc = int(np.sum(acc & fail))
+    assert bd["accepted_trials"] == n_acc and bd["acceptance_rate"] == pytest.approx(n_acc / n, abs=0)
+    assert bd["escaped_trials"] == k_esc
+    assert bd["escape_rate"] == pytest.approx(k_esc / n_acc, abs=0)
+    assert bd["process_yield"] == pytest.approx(float(np.mean(~fail)), abs=0)
+    # Wilson's score interval, written out here, for the escape count among the accepted trials
+    z = 1.959963984540054
+    p = k_esc / n_acc
+    c = (p + z * z / (2 * n_acc)) / (1 + z * z / n_acc)
+    h = z * math.sqrt(p * (1 - p) / n_acc + z * z / (4 * n_acc ** 2)) / (1 + z * z / n_acc)
+    lo, hi = bd["escape_rate_interval"]
+    assert hi == pytest.approx(min(1.0, c + h), rel=1e-12) and lo == pytest.approx(max(0.0, c - h), abs=1e-12)
+    # the report's cell says the same count
+    from surfvar.analysis.readout import rate_text
+
+    assert rate_text(k_esc, n_acc).startswith(f"{100 * p:.1f} % ({k_esc} of {n_acc}; 95 % CI")
+    # one rejected trial that fails W, re-traced independently on the Monte Carlo's ray set
+    t = int(rejected_failing[0])
+    rs = res.summary["ray_set"]
+    ev = prepare(off_axis_mirror(), 2, rs["fields"], rs["pupil"])
+    model = mc.executor.model_for(mc.build_context(off_axis_mirror(), 2, "system", PUPIL), _spec_for(run, STEEP))
+    A, _, _ = mc.sample_band(model, 5, bd["stream_tag"], t // BLOCK)
+    _, bf = _band_file(run, "slope_0_30")
+    err = ErrorSurface.from_dict(bf["error_surface"]["upper"]).with_coefficients(A[t % BLOCK])
+    R = ev.R
+    pv = []
+    for f in range(ev.F):
+        T, valid = evaluate_rays(ev, err, slice(f * R, (f + 1) * R))
+        pv.append(_best_tilt_pv(T, ev.pupil.px, ev.pupil.py) / ev.wavelength_mm if valid.all() else math.inf)
+    assert max(pv) > W
+    assert max(pv) == pytest.approx(worst[t], abs=1e-6)

@@ -304,8 +304,13 @@ def test_a_band_whose_surfaces_fail_W_is_flagged_and_exits_3(tmp_path):
     assert "exit status 3" in r.stdout
     doc = yaml.safe_load((run / "summary.yaml").read_text(encoding="utf-8"))
     ok, bad = doc["bands"]
-    assert ok["stats"]["trusted"] is True and ok["warnings"] == []
-    assert bad["stats"]["trusted"] is False and len(bad["warnings"]) == 2
+    # both paper envelopes can reach a PV above W (first order): flagged, but the gentle band's
+    # own surfaces keep their bounds
+    env = [w for w in ok["warnings"] if w.startswith("envelope: ")]
+    assert ok["stats"]["envelope_worst_pv_waves"] > 0.6 and len(env) == 1 == len(ok["warnings"])
+    assert f"can reach {ok['stats']['envelope_worst_pv_waves']:.4f} λ PV" in env[0]
+    assert ok["sides"]["upper"]["converged"] and ok["sides"]["lower"]["converged"]
+    assert bad["stats"]["trusted"] is False and len(bad["warnings"]) == 3
     for side in ("upper", "lower"):
         d = bad["sides"][side]
         assert d["forward_max_pv_waves"] > 0.6

@@ -304,7 +304,33 @@ def test_variation_maps_png_and_errors(tmp_path):
     csv = tmp_path / "map.csv"
     variation_table().to_csv(csv, index=False)
     assert np.nanmin(variation_table()["variation_um"]) < 0 < np.nanmax(variation_table()["variation_um"])
-    check_png(plots.variation_maps(csv, tmp_path / "var.png", title="test band"), expected_size=(2400, 795))
+    check_png(plots.variation_maps(csv, tmp_path / "var.png", title="test band"), expected_size=(1950, 720))
+    # the report's form: three rows of two maps, 9 × 11.5 in, so that printed page-wide its labels
+    # stay >= 8 pt (10 pt drawn at 9 in, printed at ~7 in)
+    sense = {"positive_sag": "less material (x)", "negative_sag": "more material (y)", "upper": "material removed",
+             "lower": "material added", "light_arrives_from": "-z side", "mirror": True}
+    seen = {}
+    import surfvar.plots.maps as mp
+
+    real = mp.save_png
+
+    def grab(fig, path):
+        seen["titles"] = [a.get_title() for a in fig.axes]
+        seen["labels"] = [a.get_ylabel() for a in fig.axes]
+        seen["fonts"] = [a.title.get_fontsize() for a in fig.axes if a.get_title()]
+        seen["suptitle"] = fig._suptitle.get_text()
+        return real(fig, path)
+
+    mp.save_png = grab
+    try:
+        check_png(plots.variation_maps(csv, tmp_path / "var2.png", title="t", piston_removed=True, sense=sense),
+                  expected_size=(1350, 1725))
+    finally:
+        mp.save_png = real
+    assert any(t.startswith("upper permissible surface (material removed)") for t in seen["titles"])
+    assert any(t.startswith("lower permissible surface (material added)") for t in seen["titles"])
+    assert sum("+ less material / − more material" in lab for lab in seen["labels"]) == 2     # both colour bars
+    assert "+ less material, − more material" in seen["suptitle"] and min(seen["fonts"]) >= 10
     variation_table().iloc[:-1].to_csv(tmp_path / "short.csv", index=False)
     with pytest.raises(InputError, match="short.csv.*square grid"):
         plots.variation_maps(tmp_path / "short.csv", tmp_path / "v.png")
@@ -334,7 +360,8 @@ def test_sweep_curve(tmp_path, kind):
 
 def test_sweep_curve_of_a_guaranteed_run_marks_the_unbounded_bands(tmp_path, monkeypatch):
     # a guaranteed run's sweep: x is the band's cap (no achieved slope), unbounded bands have no
-    # numbers and are drawn as markers along the top — neither dropped nor NaN points
+    # numbers and are drawn as a shaded span over their interval — no marker at some height (it
+    # would read as a width), neither dropped nor NaN points
     import surfvar.plots.sweep as sw
 
     lo, hi = np.array([0.0, 1.0, 6.0]), np.array([0.5, 1.5, 8.0])
@@ -347,15 +374,20 @@ def test_sweep_curve_of_a_guaranteed_run_marks_the_unbounded_bands(tmp_path, mon
     real = sw.save_png
 
     def grab(fig, path):
-        seen["lines"] = {ln.get_label(): (list(ln.get_xdata()), list(ln.get_ydata())) for ln in fig.axes[0].lines}
+        ax = fig.axes[0]
+        seen["lines"] = {ln.get_label(): (list(ln.get_xdata()), list(ln.get_ydata())) for ln in ax.lines}
+        seen["spans"] = [(p.get_x(), p.get_x() + p.get_width()) for p in ax.patches]
+        seen["texts"] = [t.get_text() for t in ax.texts]
         return real(fig, path)
 
     monkeypatch.setattr(sw, "save_png", grab)
     check_png(plots.sweep_curve(tmp_path / "sweep.csv", tmp_path / "sweep.png"), expected_size=(1200, 780))
     width = seen["lines"]["width RMS (upper − lower)"]
     assert width[0] == [1.5, 8.0] and np.allclose(width[1], [0.29, 0.27])
-    marks = seen["lines"]["unbounded: any error of the band passes"]
-    assert marks[0] == [0.5] and marks[1][0] > 1.2 * 0.29
+    # every line is a band's value: none at the unbounded band's x
+    assert all(0.5 not in xs for xs, _ in seen["lines"].values())
+    assert len(seen["spans"]) == 1 and np.allclose(seen["spans"][0], [0.0, 0.5])
+    assert any("unbounded" in t for t in seen["texts"])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -47,8 +47,9 @@ def test_report_is_one_self_contained_file(run):
     text = _page(run)
     assert "<script" not in text and "http://" not in text and "https://" not in text
     srcs = re.findall(r'<img src="([^"]+)"', text)
-    # layout, footprint, nominal field map; per band maps, forward, Zernike, Monte Carlo; the sweep
-    assert len(srcs) == 3 + 2 * 4 + 1
+    # layout, footprint, nominal field map, the surface's local frame; per band maps, forward,
+    # Zernike, Monte Carlo; the sweep
+    assert len(srcs) == 4 + 2 * 4 + 1
     for s in srcs:
         assert s.startswith("data:image/png;base64,")
         assert base64.b64decode(s.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
@@ -63,29 +64,51 @@ def test_report_top_states_the_question_and_each_bands_numbers(run):
     assert "two-mirror — surface 3 (M2): tolerance bands" in top
     assert "W = 0.6 λ PV" in top and "0–0.5 µrad, 50–60 µrad" in top
     assert "9 fields (grid:3x3) × 97 rays (polar:16x6)" in top
+    # the nominal PV stated with its reference (a paper run's bands are on the fixed one)
+    nom = summary["nominal_pv_by_reference"]["fixed"]
+    assert f"nominal max PV {fmt(nom['max'], 4)} λ on the fixed reference (to chief)" in top
+    # the sign as material, once at the top
+    sense = summary["surface_sense"]
+    assert sense["upper"] in top and "Sign as material" in top
     ok, bad = summary["bands"]
-    assert ok["stats"]["trusted"] and not bad["stats"]["trusted"]
-    # one warning box, at the top, for the band that breaks its bounds only, with every reason
+    # both paper envelopes can exceed W (first order): flagged; the steep band's surfaces too
+    assert not ok["stats"]["trusted"] and not bad["stats"]["trusted"]
+    assert ok["warnings"][0].startswith("envelope: ") and len(bad["warnings"]) == 3
     warns = re.findall(r'<div class="warn"><b>Band ([^<]+) is not to be trusted:</b><ul>(.*?)</ul></div>', top)
-    assert [w[0] for w in warns] == ["50–60 µrad"]
-    assert [html.unescape(r) for r in re.findall(r"<li>(.*?)</li>", warns[0][1])] == bad["warnings"]
+    assert [w[0] for w in warns] == ["0–0.5 µrad", "50–60 µrad"]
+    for w, bd in zip(warns, (ok, bad)):
+        assert [html.unescape(r) for r in re.findall(r"<li>(.*?)</li>", w[1])] == bd["warnings"]
     cards = re.findall(r'<div class="card[^"]*">(.*?)</table></div>', top, re.S)
-    assert len(cards) == 2 and "NOT TRUSTED" in cards[1] and "NOT TRUSTED" not in cards[0]
+    assert len(cards) == 2 and all("NOT TRUSTED" in c for c in cards)
     for card, bd, m in zip(cards, summary["bands"], mc["bands"]):
         st = bd["stats"]
-        assert f"{fmt(st['variation_rms_um'], 4)} µm" in card
+        # named for what they are: the envelope's mean width and its range, not a "variation RMS"
+        assert "variation RMS" not in card and "variation PV" not in card
+        assert f"mean width (upper − lower)</td><td class=\"v\">{fmt(st['width_mean_um'], 4)} µm" in card
+        assert f"width range (max − min)</td><td class=\"v\">{fmt(st['width_range_um'], 4)} µm" in card
+        assert st["width_mean_um"] == st["variation_mean_um"] and st["width_range_um"] == st["variation_pv_um"]
         assert f"{fmt(st['loosest_um'], 4)} µm" in card and f"{fmt(st['tightest_um'], 4)} µm" in card
         up, lo = bd["sides"]["upper"], bd["sides"]["lower"]
         assert f"{fmt(up['slope_rms_eq8_urad'], 4)} / {fmt(lo['slope_rms_eq8_urad'], 4)} µrad" in card
         assert f"{fmt(up['slope_rms_eq6_urad'], 4)} / {fmt(lo['slope_rms_eq6_urad'], 4)} µrad" in card
         assert f"{fmt(up['forward_max_pv_waves'], 4)} / {fmt(lo['forward_max_pv_waves'], 4)} λ" in card
-        assert f"{fmt(st['envelope_worst_pv_waves'], 4)} λ" in card
+        assert f"{fmt(st['envelope_worst_pv_waves'], 4)} λ <small>fixed reference (first order)" in card
+        # never a rate without its count and interval
         lo_i, hi_i = m["yield_trials_interval"]
-        assert f"{100 * m['yield_trials']:.1f} % <small>[{100 * lo_i:.1f}–{100 * hi_i:.1f} %]" in card
+        assert (f"{100 * m['yield_trials']:.1f} % <small>({m['passing_trials']} of {m['trials']}; 95 % CI "
+                f"{100 * lo_i:.1f}–{100 * hi_i:.1f} %)</small>") in card
+        assert f"{m['reference']} reference" in card
     # the forward PV above W is marked bad in the failing band's table
     assert re.search(r'forward max PV \(upper / lower\)</td><td class="v bad">', cards[1])
-    # raw inputs collapsed at the bottom
-    assert text.index('<details id="raw">') > text.rindex("<figure")
+    # inputs and provenance after the figures, in the page itself (printed: a shop needs them);
+    # only the flattened summary.yaml is collapsed (and left out of print)
+    assert text.index('<section class="raw" id="raw">') > text.rindex("<figure")
+    raw = text[text.index('<section class="raw" id="raw">'):text.index("</section>")]
+    assert summary["provenance"]["inputs_hash"] in raw and summary["inputs"]["system_sha256"] in raw
+    css = text[text.index("@media print"):]
+    assert "details{display:none}" in css and "section.raw{" in css and "section.raw{display:none" not in css
+    # the guarantee's conditions (here: no guarantee) are stated under each band
+    assert text.count("<h3>What this result holds under</h3>") == 2 and "none: the paper" in text
 
 
 def test_report_renders_the_guaranteed_envelope_keys(run, tmp_path):
@@ -100,9 +123,13 @@ def test_report_renders_the_guaranteed_envelope_keys(run, tmp_path):
                       tightest_um=0.0123, worst_pv_waves=0.6031, worst_pv_first_order_waves=0.5999,
                       alignment="piston-tilt", reference="best-tilt", class_worst_pv_waves=1.234,
                       slope_star_urad=0.72, threshold_prime_waves=0.61, constant_tolerance_t0_um=0.0369)
-    b["error_class"] = {"cap": "slope", "cap_value": 60e-6}
+    b["stats"].update(width_mean_um=0.1357, worst_pv_field=[0.25, -0.5], conditions={"second order": "bounded",
+                                                                                   "margin_waves": 0.012})
+    b["error_class"] = {"cap": "slope", "cap_value": 60e-6, "terms": list(range(3, 28)), "band_kind": "slope"}
+    s["nominal_pv_by_reference"]["best-tilt"] = {"max": 0.4012, "mean": 0.3, "worst_field": [0.5, 0.5]}
     m = copy.deepcopy(mc)
-    m["bands"][0].update(escape_rate=0.0, escape_rate_interval=[0.0, 0.0018], acceptance_rate=0.4, sampler="worst")
+    m["bands"][0].update(escape_rate=0.0, escape_rate_interval=[0.0, 0.0018], acceptance_rate=0.4, sampler="worst",
+                         accepted_trials=8, escaped_trials=0, trials=20, process_yield=0.65)
     page = plots.run_report(tmp_path, s, {"bands": {}}, m)
     text = page.read_text(encoding="utf-8")
     top = text[:text.index("<h2")]
@@ -110,12 +137,28 @@ def test_report_renders_the_guaranteed_envelope_keys(run, tmp_path):
     assert "there is no envelope to draw" in text
     assert "guaranteed (every admissible error inside passes)" in top
     assert "0.1357 µm" in top and "0.2468 µm" in top and "0.0123 µm" in top
-    assert "0.6031 λ <small>(real rays; certified first order ≤ 0.5999 λ)</small>" in top
+    assert ("0.6031 λ <small>best-tilt reference</small> <small>(real rays; certified first order ≤ 0.5999 λ; "
+            "worst field (0.25°, -0.5°))</small>") in top
     assert "SlopeRMS ≤ 60 µrad" in top and "best-tilt reference" in top and "1.234 λ" in top
     assert "± 0.0369 µm" in top and "0.61 λ" in top
+    # the nominal on the band's reference, beside the band's PVs
+    assert "0.4012 λ <small>best-tilt reference</small> <small>at field (0.5°, 0.5°)</small>" in top
     # a guaranteed band has no upper/lower solves: no "converged no / no" or SlopeRMS-of-the-sides rows
     assert "converged (upper / lower)" not in top and "SlopeRMS Eq. 8 (upper / lower)" not in top
-    assert "0.00 % <small>[0.0–0.2 %]</small>" in top and "40.0 %" in top and ">worst<" in top
+    # acceptance, escape and process yield together, each with its count and interval
+    from surfvar.analysis.readout import rate
+
+    acc, pro = rate(8, 20)["interval"], rate(13, 20)["interval"]
+    assert f"40.0 % <small>(8 of 20; 95 % CI {100 * acc[0]:.1f}–{100 * acc[1]:.1f} %)</small>" in top
+    assert "0.00 % <small>(0 of 8; 95 % CI 0.00–0.18 %)</small>" in top
+    assert f"65.0 % <small>(13 of 20; 95 % CI {100 * pro[0]:.1f}–{100 * pro[1]:.1f} %)</small>" in top
+    assert ">worst<" in top
+    # the guarantee's conditions, with a later version's own entries rendered as they come
+    cond = text[text.index('id="band-slope_50_60"'):]
+    cond = cond[:cond.index("</table>")]
+    for k in ("claim", "order", "basis", "class", "alignment", "ray set", "second order", "margin_waves"):
+        assert f'<td class="k">{k}</td>' in cond, k
+    assert "25 basis terms" in cond and "at most 60 µrad" in cond and "grid:3x3" in cond and "polar:16x6" in cond
     # a summary without any of these keys (the run's own) renders too: checked by the fixture
 
 
@@ -159,6 +202,7 @@ def test_report_in_headless_chromium(run, tmp_path):
     n_img = len(re.findall(r"<img ", text))
     assert got["images"] == n_img and got["bad"] == []
     assert got["tables"] == 2 * 2                         # a results table per band, at the top and in its section
+    assert got["warnings"] >= 2
     assert got["warnings"] >= 1
     assert got["width"] <= 1400                           # no horizontal scrolling at 1400 px
     shot = tmp_path / "report_first_screen.png"

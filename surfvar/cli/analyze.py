@@ -20,18 +20,9 @@ from .common import (GLASS_FALLBACK_HELP, GLASS_SUBSTITUTE_HELP, ProgressBars, P
 
 EXIT_UNTRUSTED = 3
 
-ENVELOPE_HELP = ("guaranteed (default): the widest maps such that every error of the band lying between them keeps "
-                 "every field's PV ≤ W (first order, checked with real rays; docs/guaranteed-envelope.md). paper: the "
-                 "method paper's least-squares upper and lower surfaces (Eqs. 3–5); not a guarantee.")
-ALIGNMENT_HELP = ("guaranteed envelope only: none, piston, or piston-tilt (default) — the terms the assembly sets, "
-                  "removed from the band's errors; with piston-tilt the PV is taken with each field's tilt free "
-                  "(best tilt). The paper envelope keeps both (none).")
-
-FORMULATION_HELP = ("gauss-newton (fast, default) or fermat (the paper's L = w1 f1 + w2 C1 + w3 C2 with frozen ray "
-                    "geometry, solved by slsqp or trust-constr). fermat is slow: every outer iteration is one "
-                    "SciPy solve over all rays (minutes at 35 fields × 2026 rays and 70 terms, up to 30 iterations "
-                    "per side, two sides per band, so hours for a sweep); its progress and an estimate of the "
-                    "remaining time are printed after every outer iteration.")
+ENVELOPE_HELP = "guaranteed (default): every band error between the maps passes; paper: Eqs. 3–5, no guarantee."
+ALIGNMENT_HELP = "piston-tilt (default) | piston | none: what the assembly sets (guaranteed envelope only)."
+FORMULATION_HELP = "gauss-newton (fast, default) | fermat (the paper's inner problem; slow, hours for a sweep)."
 
 
 def sweep_bands(spec: str) -> list[str]:
@@ -153,34 +144,28 @@ class _Progress:
                                "trusted (see its warning); 130 interrupted (a re-run resumes); 1 or 2 errors.")
 def analyze_cmd(
     system: str = typer.Argument(..., help="Prescription file or bundled sample name."),
-    surface: List[str] = typer.Option(..., "--surface", help="Surface to analyze: index or label (one per run)."),
-    threshold: float = typer.Option(..., "--threshold", help="Wavefront PV limit W_exp (waves)."),
-    band: List[str] = typer.Option([], "--band", help="Band LO:HI (repeatable): SlopeRMS µrad or cycles/diameter."),
-    sweep: Optional[str] = typer.Option(None, "--sweep", help="LO:HI:STEP — consecutive bands LO:LO+STEP, ... up to HI "
-                                                            "(the SlopeRMS-vs-variation curve, paper Fig. 14)."),
-    band_kind: str = typer.Option("slope", "--band-kind", help="slope (µrad, Eq. 8) or frequency (cycles per footprint diameter)."),
-    basis: str = typer.Option("zernike", "--basis", help="Error basis plugin."),
-    terms: int = typer.Option(70, "--terms", help="Number of basis terms (need fields × rays per field ≥ terms)."),
-    solver: Optional[str] = typer.Option(None, "--solver", help="Inner solver plugin (default: gauss-newton; slsqp for fermat)."),
-    formulation: str = typer.Option("gauss-newton", "--formulation", help=FORMULATION_HELP),
-    method: str = typer.Option("real-ray", "--method", help="real-ray or normal-projection (the one-step baseline)."),
-    fields: str = typer.Option("grid:5x7", "--fields", help="Field grid (see `surfvar trace --help`)."),
-    pupil: str = typer.Option("polar:45x45", "--pupil", help="Pupil grid."),
-    out: Optional[Path] = typer.Option(None, "-o", "--out", help="Run directory (default: runs/<system>-s<K>)."),
-    no_resume: bool = typer.Option(False, "--no-resume", help="Recompute bands already finished in the run directory."),
-    figures: bool = typer.Option(True, "--figures/--no-figures", help="Write the figures and report.html into the run directory."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON (and nothing else on stdout)."),
-    glass_fallback: str = typer.Option("none", "--glass-fallback", help=GLASS_FALLBACK_HELP),
-    glass_substitute: str = typer.Option("none", "--glass-substitute", help=GLASS_SUBSTITUTE_HELP),
-    envelope: str = typer.Option("guaranteed", "--envelope", help=ENVELOPE_HELP),
-    alignment: Optional[str] = typer.Option(None, "--alignment", help=ALIGNMENT_HELP),
+    surface: List[str] = typer.Option(..., "--surface", metavar="K", help="Surface: index or label (one per run)."),
+    threshold: float = typer.Option(..., "--threshold", metavar="W", help="Wavefront PV limit (waves)."),
+    band: List[str] = typer.Option([], "--band", metavar="LO:HI", help="Band, repeatable (µrad, or cycles/D)."),
+    sweep: Optional[str] = typer.Option(None, "--sweep", metavar="LO:HI:STEP", help="Consecutive bands (Fig. 14)."),
+    band_kind: str = typer.Option("slope", "--band-kind", metavar="KIND", help="slope (µrad, Eq. 8) | frequency (cycles/D)."),
+    basis: str = typer.Option("zernike", "--basis", metavar="NAME", help="Error basis plugin."),
+    terms: int = typer.Option(70, "--terms", metavar="N", help="Basis terms (≤ fields × rays per field)."),
+    solver: Optional[str] = typer.Option(None, "--solver", metavar="NAME", help="Inner solver plugin."),
+    formulation: str = typer.Option("gauss-newton", "--formulation", metavar="NAME", help=FORMULATION_HELP),
+    method: str = typer.Option("real-ray", "--method", metavar="NAME", help="real-ray | normal-projection (one-step baseline)."),
+    fields: str = typer.Option("grid:5x7", "--fields", metavar="SPEC", help="Field grid (README, Command line)."),
+    pupil: str = typer.Option("polar:45x45", "--pupil", metavar="SPEC", help="Pupil grid (README, Command line)."),
+    out: Optional[Path] = typer.Option(None, "-o", "--out", metavar="RUN_DIR", help="Default runs/<system>-s<K>."),
+    no_resume: bool = typer.Option(False, "--no-resume", help="Recompute finished bands."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figures and report.html."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON only."),
+    glass_fallback: str = typer.Option("none", "--glass-fallback", metavar="HOW", help=GLASS_FALLBACK_HELP),
+    glass_substitute: str = typer.Option("none", "--glass-substitute", metavar="HOW", help=GLASS_SUBSTITUTE_HELP),
+    envelope: str = typer.Option("guaranteed", "--envelope", metavar="KIND", help=ENVELOPE_HELP),
+    alignment: Optional[str] = typer.Option(None, "--alignment", metavar="KIND", help=ALIGNMENT_HELP),
 ):
-    """Upper/lower permissible surface-variation maps per band.
-
-    The default envelope is guaranteed: every error of the band lying between the two maps keeps
-    every field's PV within W. Exit status 3 when the results are written but a band's result
-    breaks its own bounds.
-    """
+    """Upper and lower permissible surface maps per band (README, "surfvar analyze")."""
     import inspect
 
     from ..analysis.tolerance import analyze
@@ -232,7 +217,7 @@ def analyze_cmd(
         console(stderr=True, soft_wrap=True).print(
             f"resumed {len(prog.resumed)} band(s) from {run}/bands/ ({', '.join(prog.resumed)}); computed "
             f"{len(bands) - len(prog.resumed)} (--no-resume recomputes all)")
-    if figures:
+    if not no_figures:
         from .report import report_run
 
         report_run(run, quiet=True)

@@ -29,11 +29,8 @@ __all__ = ["app", "console", "fmt", "json_text", "ProgressBars", "ProgressLines"
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Freeform-optics surface tolerancing: import, trace, analyze, verify.")
 
-GLASS_FALLBACK_HELP = ("none (default): refuse a catalog glass surfvar does not know; model: use the nd/vd written "
-                       "on a Zemax GLAS line as a model glass (noted on stderr)")
-GLASS_SUBSTITUTE_HELP = ("none (default): refuse a catalog glass the file's catalogs lack; successor: an obsolete "
-                         "SCHOTT glass becomes SCHOTT's lead-free successor (BK7 -> N-BK7); other-catalog: a glass "
-                         "of that name from another catalog; both: 'successor,other-catalog' (noted on stderr)")
+GLASS_FALLBACK_HELP = "none | model: the nd/vd of a Zemax GLAS line for an unknown glass (noted)."
+GLASS_SUBSTITUTE_HELP = "none | successor | other-catalog | both: replace a glass the catalogs lack (noted)."
 
 
 def console(stderr: bool = False, min_width: int = 100, soft_wrap: bool = False):

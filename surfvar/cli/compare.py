@@ -10,6 +10,10 @@ import typer
 
 from .common import app, console, fmt, json_text
 
+#: exit status when an export was made from another system (wavelength, field, surface count,
+#: image point or wavefront far from any inaccuracy: surfvar.compare.check_match)
+EXIT_MISMATCH = 3
+
 
 def _tup(v) -> str:
     """A coordinate tuple as "x, y[, z]"."""
@@ -31,7 +35,11 @@ def compare_cmd(
                                      "without apertures; a Zernike listing without a map uses them."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
 ):
-    """Trace what each OpticStudio export describes and print the differences (surfvar − Zemax)."""
+    """Trace what each OpticStudio export describes and print the differences (surfvar − Zemax).
+
+    Exit status 3 when an export was made from another system (wavelength, field, surface count,
+    image point or wavefront far off), 0 otherwise.
+    """
     from pathlib import Path
 
     from .. import compare as cmp
@@ -40,14 +48,20 @@ def compare_cmd(
 
     path = resolve(system)
     opts = {}
-    if Path(path).exists() and detect(path, kind="system").name == "batoid":
+    batoid = Path(path).exists() and detect(path, kind="system").name == "batoid"
+    if batoid:
         opts["obscurations"] = obscurations
     from .. import load
 
     sysm = load(path, **opts)
-    results = cmp.compare_files(sysm, exports, convention=convention, stride=stride)
+    # a batoid file states no wavelength (one is assumed), so the export's is no evidence there
+    results = cmp.compare_files(sysm, exports, convention=convention, stride=stride, check_wavelength=not batoid)
+    bad = [r for r in results if r.mismatch]
     if as_json:
-        typer.echo(json_text({"system": sysm.name, "results": [r.to_json() for r in results]}))
+        typer.echo(json_text({"system": sysm.name, "results": [r.to_json() for r in results],
+                              "mismatch": bool(bad)}))
+        if bad:
+            raise typer.Exit(EXIT_MISMATCH)
         return
     from rich.table import Table
 
@@ -98,3 +112,13 @@ def compare_cmd(
                 line += (f"; pointwise difference RMS {j['pointwise_rms_waves']:.2e}, max "
                          f"{j['pointwise_max_waves']:.2e} waves")
             con.print(line)
+    if bad:
+        from rich.markup import escape
+
+        err = console(stderr=True, soft_wrap=True)
+        for r in bad:
+            for why in r.mismatch:
+                err.print(f"[red]mismatch:[/red] {escape(Path(r.source).name)}: {escape(why)}")
+        err.print(f"[red]error:[/red] {len(bad)} of {len(results)} export(s) describe another system than "
+                  f"{escape(str(system))} (the differences above are not inaccuracies); exit status {EXIT_MISMATCH}")
+        raise typer.Exit(EXIT_MISMATCH)

@@ -86,24 +86,24 @@ def _band_table(con, bands: list, doc: dict) -> None:
 @app.command("montecarlo")
 def montecarlo_cmd(
     run_dir: Path = typer.Argument(..., help="Run directory written by `surfvar analyze`."),
-    band: Optional[List[str]] = typer.Option(None, "--band", help="Band LO:HI to test (repeatable; default: all bands of the run)."),
-    trials: int = typer.Option(2000, "--trials", help="Envelope trials per band."),
-    seed: int = typer.Option(0, "--seed", help="Base seed; trial t draws from its own stream, seeded by (seed, t, band)."),
-    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="Worker processes (default: CPU count; 1 = this process); with --scheduler local, the cluster size."),
-    traditional: bool = typer.Option(False, "--traditional", help="Also find the traditional Zernike-irregularity tolerance sigma_90 (Noll Z5..Z37)."),
-    traditional_trials: Optional[int] = typer.Option(None, "--traditional-trials", help="Trials per sigma for --traditional (default: min(trials, 500))."),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run on Dask: 'local' (a LocalCluster) or a scheduler address (needs surfvar[distributed])."),
-    resume: bool = typer.Option(False, "--resume", help="Keep the finished trials of an interrupted run and compute the rest."),
-    threshold: Optional[float] = typer.Option(None, "--threshold", help="W_exp in waves (default: the analysis threshold)."),
-    sampler: Optional[str] = typer.Option(None, "--sampler", help="Trial distribution: band (errors of the band's own class, checked against the envelope: acceptance and escape rates; default for --envelope guaranteed runs) or stress (the hit-and-run walk between lower and upper; default for paper runs)."),
-    walk_steps: int = typer.Option(4, "--walk-steps", help="Hit-and-run moves per envelope trial (stress sampler)."),
-    fields: Optional[str] = typer.Option(None, "--fields", help="Field grid the trials are traced on (default: band sampler — an independent, denser set than the analysis's, one more field per side; stress sampler — the analysis's own)."),
-    pupil: Optional[str] = typer.Option(None, "--pupil", help="Pupil grid the trials are traced on (default: band sampler — the analysis's polar grid with 6 more rings and arms; stress sampler — the analysis's own)."),
-    reference: str = typer.Option("fixed", "--reference", help="PV that decides pass/fail: fixed (the nominal reference spheres, as the analysis constrains), centroid (chief-ray sphere less piston and tilt) or chief (OpticStudio 'to chief'). All three yields are reported."),
-    figures: bool = typer.Option(True, "--figures/--no-figures", help="Write PV histograms into RUN_DIR/figures/."),
+    band: Optional[List[str]] = typer.Option(None, "--band", metavar="LO:HI", help="Band to test, repeatable (default: all)."),
+    trials: int = typer.Option(2000, "--trials", metavar="N", help="Trials per band."),
+    seed: int = typer.Option(0, "--seed", metavar="S", help="Base seed (each trial has its own stream)."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", "-j", metavar="J", help="Worker processes (default: CPUs)."),
+    traditional: bool = typer.Option(False, "--traditional", help="Also find the traditional σ90 (Noll Z5..Z37)."),
+    traditional_trials: Optional[int] = typer.Option(None, "--traditional-trials", metavar="N", help="Trials per σ (default: min(N, 500))."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDR", help="Dask: 'local' or an address (extra 'distributed')."),
+    resume: bool = typer.Option(False, "--resume", help="Keep finished trials and compute the rest."),
+    threshold: Optional[float] = typer.Option(None, "--threshold", metavar="W", help="W in waves (default: the analysis's)."),
+    sampler: Optional[str] = typer.Option(None, "--sampler", metavar="KIND", help="band (guaranteed runs) | stress (paper runs)."),
+    walk_steps: int = typer.Option(4, "--walk-steps", metavar="N", help="Hit-and-run moves per trial (stress)."),
+    fields: Optional[str] = typer.Option(None, "--fields", metavar="SPEC", help="Field grid of the trials (default: README)."),
+    pupil: Optional[str] = typer.Option(None, "--pupil", metavar="SPEC", help="Pupil grid of the trials (default: README)."),
+    reference: str = typer.Option("fixed", "--reference", metavar="REF", help="fixed | centroid | chief (stress sampler)."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PV histograms and report.html."),
     as_json: bool = typer.Option(False, "--json", help="Print montecarlo.yaml as JSON."),
 ):
-    """Monte Carlo: random surfaces inside each band's envelope, traced over all fields (yield), and the traditional tolerance."""
+    """Monte Carlo verification of each band's envelope (README, "surfvar montecarlo")."""
     from .. import montecarlo
     from ..analysis.montecarlo import REFERENCES, MonteCarloInterrupted
 
@@ -138,7 +138,7 @@ def montecarlo_cmd(
         with bars:
             res = montecarlo(run_dir, bands=band or None, trials=trials, seed=seed, jobs=jobs, scheduler=scheduler,
                              traditional=traditional, traditional_trials=traditional_trials, threshold=threshold,
-                             resume=resume, walk_steps=walk_steps, reference=reference, sampler=sampler, fields=fields, pupil=pupil, figures=figures,
+                             resume=resume, walk_steps=walk_steps, reference=reference, sampler=sampler, fields=fields, pupil=pupil, figures=not no_figures,
                              progress=on_trials if (bars.active or lines.active) else None)
     except MonteCarloInterrupted as exc:
         from rich.markup import escape
@@ -146,7 +146,7 @@ def montecarlo_cmd(
         console(stderr=True, min_width=80).print(f"[yellow]interrupted:[/yellow] {escape(str(exc))}")
         raise typer.Exit(130) from None
     doc = res.summary
-    if figures:
+    if not no_figures:
         # report.html shows the Monte Carlo beside each band's numbers: rewrite it
         from .report import report_run
 
