@@ -208,6 +208,14 @@ def test_invert_outputs_hold_the_recovered_wavefronts(tmp_path, monkeypatch):
         ev = evaluate(setup, err0.with_coefficients(inv["methods"][method]["coefficients_mm"]))
         change = (setup.T0 - ev.T)[:setup.R] / setup.wavelength_mm
         np.testing.assert_allclose(table[col], change, rtol=0, atol=1e-9)
+    # the recovered surface maps the figure's third row shows: the sag of those coefficients
+    surf = np.genfromtxt(tmp_path / "inv" / "invert_surface.csv", delimiter=",", names=True)
+    on = np.isfinite(surf["realray_um"])
+    assert on.mean() > 0.5 and np.array_equal(on, np.isfinite(surf["normal_um"]))
+    for method, col in (("real-ray", "realray_um"), ("normal-projection", "normal_um")):
+        e = err0.with_coefficients(inv["methods"][method]["coefficients_mm"])
+        np.testing.assert_allclose(surf[col][on], e.sag(surf["x_mm"][on], surf["y_mm"][on]) * 1e3, rtol=0, atol=1e-9)
+    assert inv["system"] == sysm.name
 
 
 # ---------------------------------------------------------------------------------------------

@@ -29,8 +29,8 @@ from .engine import evaluate, prepare, solve_side
 __all__ = ["disturbance", "invert", "summary", "write_run"]
 
 # the per-point arrays of a result, left out of its summary
-_POINT_ARRAYS = ("px", "py", "prescribed", "weights")
-_METHOD_ARRAYS = ("recovered", "recovered_rereferenced")
+_POINT_ARRAYS = ("px", "py", "prescribed", "weights", "surface_grid")
+_METHOD_ARRAYS = ("recovered", "recovered_rereferenced", "surface_map_um")
 
 
 def disturbance(px, py, weights, rms: float, seed: int = 0, max_term: int = 15) -> np.ndarray:
@@ -86,7 +86,11 @@ def invert(system, surface, rms: float | None = None, times: float | None = None
     tau = setup.T0 - lam * dW_all
     solver_obj = registry.get_solver(solver)
     err0 = make_error_surface(basis, terms, setup.footprint, setup.x0, setup.y0, True)
-    out = {"surface": k, "nominal_rms_waves": nominal_rms, "disturbance_rms_waves": target_rms, "seed": seed,
+    from .engine import footprint_grid
+
+    X, Y, mask = footprint_grid(setup)
+    out = {"system": system.name, "surface_label": system.surfaces[k].label, "surface": k,
+           "surface_grid": {"x": X, "y": Y, "mask": mask}, "nominal_rms_waves": nominal_rms, "disturbance_rms_waves": target_rms, "seed": seed,
            "max_term": max_term, "basis": basis, "terms": terms, "fields": setup.fields.spec,
            "pupil": setup.pupil.spec, "methods": {}, "px": pg.px, "py": pg.py, "weights": pg.weights,
            "prescribed": dW}
@@ -120,6 +124,8 @@ def invert(system, surface, rms: float | None = None, times: float | None = None
             # (what the method targets); the re-referenced change is in "recovered_rereferenced"
             "recovered": fixed_change[0], "recovered_rereferenced": maps[0],
             "surface_error_rms_um": float(np.sqrt(np.mean(err.sag(setup.x0, setup.y0) ** 2)) * 1e3),
+            # the recovered surface error on a grid over the footprint (µm, NaN off it)
+            "surface_map_um": np.where(mask, err.sag(X, Y) * 1e3, np.nan),
         }
     if run_dir is not None:
         write_run(out, run_dir)
@@ -141,7 +147,9 @@ def write_run(res: dict, run_dir) -> tuple[Path, Path]:
 
     The CSV has one row per pupil point: ``px, py`` (normalized pupil), the quadrature weight, the
     prescribed wavefront and, per method, the wavefront change its surface produces in the first
-    field against the fixed nominal reference sphere (waves; NaN for a method not run).
+    field against the fixed nominal reference sphere (waves; NaN for a method not run). Beside it
+    ``invert_surface.csv``: the surface error each method recovered, on a grid over the footprint
+    (``x_mm, y_mm, realray_um, normal_um``; sag along the surface's local +z, NaN off the footprint).
     """
     run = Path(run_dir)
     yaml_path = atomic_write_text(run / "invert.yaml", yaml.safe_dump(summary(res), sort_keys=False))
@@ -152,4 +160,11 @@ def write_run(res: dict, run_dir) -> tuple[Path, Path]:
     rows = ["px,py,weights,prescribed_waves,realray_waves,normal_waves"]
     rows += [",".join(map(repr, row)) for row in table.tolist()]
     csv_path = atomic_write_text(run / "invert_maps.csv", "\n".join(rows) + "\n")
+    g = res.get("surface_grid")
+    if g is not None:
+        maps = [res["methods"].get(m, {}).get("surface_map_um") for m in ("real-ray", "normal-projection")]
+        cols = [g["x"].ravel(), g["y"].ravel()] + [np.full(g["x"].size, math.nan) if m is None else m.ravel()
+                                                     for m in maps]
+        rows = ["x_mm,y_mm,realray_um,normal_um"] + [",".join(map(repr, r)) for r in np.column_stack(cols).tolist()]
+        atomic_write_text(run / "invert_surface.csv", "\n".join(rows) + "\n")
     return yaml_path, csv_path

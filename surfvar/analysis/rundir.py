@@ -20,8 +20,8 @@ Layout (all files written atomically)::
     RUN_DIR/report.html                        the report page of ``surfvar report``
 
 ``<key>`` is a band's :attr:`~surfvar.analysis.bands.Band.key` (``slope_0_2``, ...). A prescribed-
-wavefront run (``surfvar invert -o DIR``) is another kind of directory: ``invert.yaml`` and
-``invert_maps.csv``.
+wavefront run (``surfvar invert -o DIR``) is another kind of directory: ``invert.yaml``,
+``invert_maps.csv``, ``invert_surface.csv`` and ``figures/invert_maps.png``.
 
 One run per folder: a folder holds the files of one analysis (one inputs hash and band list). When
 ``surfvar analyze`` writes into a folder that held another run, :meth:`RunDir.stale_files` names
@@ -61,6 +61,7 @@ MONTECARLO = "montecarlo"
 TRADITIONAL = "traditional"
 INVERT_YAML = "invert.yaml"
 INVERT_MAPS = "invert_maps.csv"
+INVERT_SURFACE = "invert_surface.csv"
 
 #: figures of the run's system (drawn by ``surfvar report`` whatever the bands)
 SYSTEM_FIGURES = ("layout", "footprint", "nominal_field_rms", "sense")
@@ -333,3 +334,8 @@ class RunDir:
     @property
     def invert_maps(self) -> Path:
         return self.root / INVERT_MAPS
+
+    @property
+    def invert_surface(self) -> Path:
+        """The surface errors the inversion recovered, on a grid over the footprint."""
+        return self.root / INVERT_SURFACE

@@ -169,9 +169,27 @@ def report_invert(run: Path, quiet: bool = False) -> list:
     returns ``(title, path)`` pairs."""
     from .. import plots
 
+    import yaml
+
+    from ..analysis.rundir import RunDir
+
+    rd = RunDir(run)
+    head = "Prescribed wavefront recovered on the surface"
+    if rd.invert_yaml.is_file():
+        try:
+            inv = yaml.safe_load(rd.invert_yaml.read_text(encoding="utf-8")) or {}
+        except yaml.YAMLError:
+            inv = {}
+        name = inv.get("system") or "system"
+        label = f" ({inv['surface_label']})" if inv.get("surface_label") else ""
+        if "disturbance_rms_waves" in inv:
+            head = (f"{name} surface {inv.get('surface')}{label}: a {inv['disturbance_rms_waves']:.3g} λ RMS wavefront "
+                    f"(Noll Z4–Z{inv.get('max_term')}, seed {inv.get('seed')}) recovered by the real-ray method and by "
+                    "normal projection")
     figs = []
     for csv in sorted(run.glob("invert_maps*.csv")):
-        figs.append((csv.stem, plots.invert_maps(csv, run / "figures" / f"{csv.stem}.png", title=csv.stem)))
+        surface = rd.invert_surface if csv.name == rd.invert_maps.name and rd.invert_surface.is_file() else None
+        figs.append((csv.stem, plots.invert_maps(csv, rd.figure(csv.stem), title=head, surface_csv=surface)))
     if not quiet:
         for title, path in figs:
             typer.echo(f"{title}: {path}")

@@ -45,7 +45,10 @@ def _weighted_stats(v: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     return math.sqrt(max(float(ww @ (v[ok] - m) ** 2), 0.0)), float(np.ptp(v[ok]))
 
 
-def invert_maps(csv_path, path, title: str = "") -> Path:
+INVERT_SURFACE_COLUMNS = ("x_mm", "y_mm", "realray_um", "normal_um")
+
+
+def invert_maps(csv_path, path, title: str = "", surface_csv=None) -> Path:
     """Prescribed wavefront change versus what the recovered surfaces produce (paper Figs. 10-12).
 
     Reads a CSV with one row per pupil ray: ``px, py, prescribed_waves, realray_waves,
@@ -58,6 +61,10 @@ def invert_maps(csv_path, path, title: str = "") -> Path:
     values, are in its title; the weights are the table's ``weights`` column if it has one,
     else the rays' pupil areas (:func:`pupil_area_weights`), so a polar grid's crowding toward
     the centre does not bias the RMS.
+
+    ``surface_csv`` (``invert_surface.csv``: ``x_mm, y_mm, realray_um, normal_um`` on a square
+    grid over the footprint, NaN off it): a third row with the surface errors the two methods
+    recovered (sag along the surface's local +z, one symmetric scale) and their difference.
 
     Returns
     -------
@@ -79,8 +86,14 @@ def invert_maps(csv_path, path, title: str = "") -> Path:
         maps[c], inside = pupil_image(px, py, v)
     res_rr = maps["realray_waves"] - maps["prescribed_waves"]
     res_np = maps["normal_waves"] - maps["prescribed_waves"]
-    fig = new_figure(15.0, 9.6)
-    axes = [[fig.add_subplot(2, 3, 3 * r + c + 1) for c in range(3)] for r in range(2)]
+    surf = None
+    if surface_csv is not None:
+        from .maps import read_map_grid
+
+        surf = read_map_grid(surface_csv, INVERT_SURFACE_COLUMNS, "recovered surface map")
+    n_rows = 3 if surf is not None else 2
+    fig = new_figure(15.0, 9.6 if n_rows == 2 else 14.2)
+    axes = [[fig.add_subplot(n_rows, 3, 3 * r + c + 1) for c in range(3)] for r in range(n_rows)]
     lo, hi = symmetric_limits(*vals.values())
     rlo, rhi = symmetric_limits(vals["realray_waves"] - vals["prescribed_waves"],
                                  vals["normal_waves"] - vals["prescribed_waves"])
@@ -117,5 +130,24 @@ def invert_maps(csv_path, path, title: str = "") -> Path:
              f" normal:    {fmt(nr)} λ ({fmt(100 * nr / pr if pr else math.nan, 3)} %)"]
     ax.text(0.0, 0.95, "\n".join(lines), transform=ax.transAxes, va="top", ha="left", fontsize=9,
             family="monospace", in_layout=False)
+    if surf is not None:
+        from .common import DIVERGING, grid_image
+
+        X, Y = surf["x_mm"], surf["y_mm"]
+        rr, nn = surf["realray_um"], surf["normal_um"]
+        slo, shi = symmetric_limits(rr, nn)
+        dlo, dhi = symmetric_limits(rr - nn)
+        for a, Z, name, (u, v) in ((axes[2][0], rr, "recovered surface error: real-ray method", (slo, shi)),
+                                   (axes[2][1], nn, "recovered surface error: normal projection", (slo, shi)),
+                                   (axes[2][2], rr - nn, "real-ray − normal projection", (dlo, dhi))):
+            im = grid_image(a, X, Y, Z, cmap=DIVERGING, vmin=u, vmax=v)
+            fz = Z[np.isfinite(Z)]
+            stat = (f"RMS {fmt(math.sqrt(float(np.mean(fz ** 2))))} µm, PV {fmt(float(np.ptp(fz)))} µm" if fz.size
+                    else "no data")
+            a.set_title(f"{name}\n{stat}", fontsize=9)
+            a.set_aspect("equal")
+            a.set_xlabel("x (mm, surface local)")
+            a.set_ylabel("y (mm, surface local)")
+            colorbar(fig, im, a, "sag along local +z (µm)")
     fig.suptitle(title or f"Prescribed wavefront recovery — {Path(csv_path).name}", fontsize=11)
     return save_png(fig, path)
