@@ -2,6 +2,7 @@ kind: monte-carlo
 system: golden-oap
 system_sha256: e99dd9bc82741038bc45d5da525b4dd7c0a6f0f569ab7d276b06b01333ce56d6
 surface: 2
+analysis_inputs_hash: 221d1b0ab7ba0948
 threshold_waves: 1.0
 analysis_threshold_waves: 1.0
 fields: 3

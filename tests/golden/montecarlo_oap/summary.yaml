@@ -35,6 +35,17 @@ footprint:
 nominal_pv_waves:
   max: 0.29727308424298826
   mean: 0.21197582846828786
+nominal_pv_by_reference:
+  fixed:
+    max: 0.29727308424298826
+    mean: 0.21197582846828786
+    worst_field:
+    - 0.02
+    - -0.03
+    per_field:
+    - 0.0415641862900884
+    - 0.2970902148717869
+    - 0.29727308424298826
 bands:
 - band:
     lo: 0.0
@@ -58,9 +69,14 @@ bands:
     upper_rms_um: 0.1276655842347681
     lower_rms_um: 0.12763815560425026
     grid_points: 7815
+    width_mean_um: 0.2550962091907023
+    width_rms_um: 0.25510044406577254
+    width_range_um: 0.005794916050883336
+    width_max_um: 0.2582116336880144
+    width_min_um: 0.2524167176371311
     envelope_worst_pv_waves: 1.301196998042542
     envelope_worst_pv_mean_waves: 1.2135754800510767
-    trusted: true
+    trusted: false
   sides:
     upper:
       coefficients_mm:
@@ -186,7 +202,10 @@ bands:
     side: lower
     pv_waves: 0.30644760988707276
     rms_waves: 0.07387815124124548
-  warnings: []
+  warnings:
+  - "envelope: a surface lying between the upper and lower maps can reach 1.3012 \u03BB\
+    \ PV (first order, fixed reference spheres), above W = 1 \u03BB: the paper's least-squares\
+    \ envelope is not a guarantee (--envelope guaranteed gives one)"
   error_surface:
     upper:
       basis:
@@ -717,9 +736,14 @@ bands:
     upper_rms_um: 0.12784272044133746
     lower_rms_um: 0.12780816344110615
     grid_points: 7815
+    width_mean_um: 0.25509619452170784
+    width_rms_um: 0.25510042933397425
+    width_range_um: 0.00576786038199012
+    width_max_um: 0.25819176784786974
+    width_min_um: 0.2524239074658796
     envelope_worst_pv_waves: 1.301458786429066
     envelope_worst_pv_mean_waves: 1.2137038609125739
-    trusted: true
+    trusted: false
   sides:
     upper:
       coefficients_mm:
@@ -845,7 +869,10 @@ bands:
     side: lower
     pv_waves: 0.3067101406486472
     rms_waves: 0.073876509745438
-  warnings: []
+  warnings:
+  - "envelope: a surface lying between the upper and lower maps can reach 1.3015 \u03BB\
+    \ PV (first order, fixed reference spheres), above W = 1 \u03BB: the paper's least-squares\
+    \ envelope is not a guarantee (--envelope guaranteed gives one)"
   error_surface:
     upper:
       basis:
@@ -1354,3 +1381,21 @@ bands:
       - 9.145609828222855e-11
       - 1.1003140408088411e-07
   inputs_hash: 221d1b0ab7ba0948
+surface_sense:
+  light_travels: +z
+  light_arrives_from: -z side
+  incident_z_cosine: 0.999999888306957
+  incident_z_cosine_range:
+  - 0.9999998019987059
+  - 1.0
+  mirror: true
+  medium_plus_z: substrate
+  medium_minus_z: air
+  positive_sag: less material (the face moves into the substrate)
+  negative_sag: more material (the face moves out of the substrate, toward the light)
+  upper: material removed
+  lower: material added
+  sentence: "sag along local +z; light arrives from the -z side (mirror): + = less\
+    \ material (the face moves into the substrate), \u2212 = more material (the face\
+    \ moves out of the substrate, toward the light)"
+field_type: angle
