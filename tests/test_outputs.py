@@ -307,8 +307,9 @@ def test_a_band_whose_surfaces_fail_W_is_flagged_and_exits_3(tmp_path):
     r = run_cli(["analyze", "--envelope", "paper", "two-mirror", "--surface", "M2", "--threshold", "0.6", "--band", "0:0.5", "--band",
                  "50:60", *SMALL, "--no-figures", "-o", run], cwd=tmp_path)
     assert r.returncode == 3, (r.returncode, r.stderr[-2000:])
-    assert re.search(r"warning: band 50:60 is not to be trusted: upper: forward max PV \d\.\d{4} λ exceeds W = 0\.6",
-                     r.stdout), r.stdout
+    text = " ".join(r.stdout.split())
+    assert re.search(r"warning: band 50:60 is not to be trusted: envelope: .*; upper: forward max PV \d\.\d{4} λ "
+                     r"exceeds W = 0\.6", text), r.stdout
     assert "exit status 3" in r.stdout
     doc = yaml.safe_load((run / "summary.yaml").read_text(encoding="utf-8"))
     ok, bad = doc["bands"]

@@ -104,7 +104,8 @@ def test_analyze_writes_only_under_the_working_folder(tmp_path, monkeypatch, cap
     monkeypatch.chdir(work)
     code, out, err = _cli(["analyze", "--envelope", "paper", str(src), "--surface", "M1", "--threshold", "2", "--band", "0:inf",
                            "--fields", "system", "--pupil", "polar:6x3", "--terms", "6", "--no-figures"], capsys)
-    assert code == 0, err
+    # exit 3: the paper envelope can reach a PV above W (flagged, every result written)
+    assert code == 3 and "envelope: a surface lying between" in out + err, err
     new = _files_under(tmp_path) - before
     assert new and all(p.is_relative_to(work / "runs") for p in new), sorted(map(str, new))[:5]
     (run,) = (work / "runs").iterdir()
@@ -182,7 +183,8 @@ def test_every_command_prints_standard_json(analysis_run, tmp_path, capsys, monk
     docs = {}
     for name, argv in commands.items():
         code, out, err = _cli(argv, capsys)
-        assert code == 0, (name, err)
+        # the paper envelope can reach a PV above W: flagged with exit 3, the JSON written all the same
+        assert code == (3 if name == "analyze" else 0), (name, err)
         docs[name] = _strict(out)
     band = docs["analyze"]["bands"][0]["band"]
     assert band["lo"] == 0.0 and band["hi"] is None

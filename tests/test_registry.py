@@ -226,7 +226,7 @@ def test_example_package_installs_and_registers(tmp_path):
                                 "--band", "0:inf", "--basis", "chebyshev", "--terms", "9", "--fields", "system",
                                 "--pupil", "polar:8x4", "-o", str(tmp_path / "run"), "--no-figures", "--json"],
                          capture_output=True, text=True, env=env, cwd=tmp_path)
-    assert out.returncode == 0, out.stderr
+    assert out.returncode in (0, 3), out.stderr       # 3: the paper envelope can exceed W (flagged, written)
     summary = __import__("json").loads(out.stdout)
     assert summary["inputs"]["basis"] == "chebyshev"
     assert summary["provenance"]["plugins"]["basis"]["distribution"] == "surfvar-chebyshev"

@@ -189,4 +189,5 @@ def test_glass_substitution_is_said_once_and_never_as_a_raw_warning(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "Warning" not in r.stderr and "warnings.warn" not in r.stderr and ".py:" not in r.stderr
     said = [ln for ln in r.stderr.splitlines() if "SK16" in ln]
-    assert len(said) == 1 and said[0].startswith("warning: glass substitution:")
+    assert len(said) == 1 and said[0].startswith("warning: GLASS SUBSTITUTION:")
+    assert "SK16 (obsolete SCHOTT, nd 1.62041" in said[0] and "N-SK16 (nd 1.62041" in said[0]

@@ -117,6 +117,18 @@ def _component(name: str, what: str) -> str:
     return n
 
 
+def _band_inputs_hash(path: Path) -> str | None:
+    """The ``inputs_hash`` of a band file, read from its top-level line (a band file embeds its map
+    and is large: parsing the whole YAML for one key would cost seconds per band); None when the
+    file is unreadable or has none."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError:
+        return None
+    m = re.search(r"^inputs_hash: ['\"]?([0-9a-f]+)['\"]?\s*$", text, re.M)
+    return m.group(1) if m else None
+
+
 def system_hash(system) -> str:
     """SHA-256 (hex) of the system's native YAML: what ``summary.yaml`` records as
     ``inputs.system_sha256`` and what a later Monte Carlo checks the reloaded system against."""
@@ -292,10 +304,7 @@ class RunDir:
             for p in sorted(bdir.glob("*.yaml")):
                 if not re.fullmatch(_KEY, p.stem):
                     continue
-                try:
-                    h = (yaml.safe_load(p.read_text(encoding="utf-8")) or {}).get("inputs_hash")
-                except (OSError, yaml.YAMLError, AttributeError):
-                    h = None
+                h = _band_inputs_hash(p)
                 if h != inputs_hash:
                     out.append(p)
         for sub in (MAPS, FORWARD):

@@ -199,12 +199,15 @@ def load_system(ref: str, glass_catalogs=(), glass_fallback: str = "none", glass
         raise InputError(f"{ref}: holds no optical system")
     shown = [n for n in imp.notes if n.startswith(("GLASS FALLBACK", "GLASS SUBSTITUTION", "glass substitution:",
                                                    "WARNING: "))]
-    if any(n.startswith("glass substitution:") for n in shown):
-        # the per-glass lines name every replacement; the summary line would repeat them
-        shown = [n for n in shown if not n.startswith("GLASS SUBSTITUTION")]
+    details = [n for n in shown if n.startswith("glass substitution:")]
+    heads = [n for n in shown if n.startswith("GLASS SUBSTITUTION")]
+    if details and heads:
+        # one warning: the summary, then what each replacement is (nd/vd of both, the source)
+        rest = [n for n in shown if n not in details and n not in heads]
+        shown = [heads[0] + " — " + "; ".join(d.removeprefix("glass substitution: ") for d in details)] + rest
     from rich.markup import escape
 
-    err = console(stderr=True)
+    err = console(stderr=True, soft_wrap=True)
     for note in shown:
         err.print(f"[yellow]warning:[/yellow] {escape(note.removeprefix('WARNING: '))}", markup=True, highlight=False)
     # a Python warning an importer raised is printed once, as a line like the others, unless a

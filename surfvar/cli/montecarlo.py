@@ -179,7 +179,7 @@ def montecarlo_cmd(
         ref = st.get("reference_listed") or REFERENCES[0]
         others = [r for r in REFERENCES if r != ref]
     for col in ("band", "trials", f"yield ({ref})", "pair yield", *[f"yield ({r})" for r in others],
-                "PV med (λ)", "PV p95 (λ)", "PV max (λ)", "var. RMS (µm)", "σ90 trad (µm)", "ratio", "exact", "time (s)"):
+                "PV med (λ)", "PV p95 (λ)", "PV max (λ)", "width RMS (µm)", "σ90 trad (µm)", "ratio", "exact", "time (s)"):
         t.add_column(col, justify="right")
     trad = doc.get("traditional")
     earlier = [bd for bd in doc["bands"] if bd.get("earlier")]
@@ -235,8 +235,8 @@ def montecarlo_cmd(
                   f"pass share there {_rate_cell(round(trad['pass_share_at_sigma_90'] * trad['trials']), trad['trials'], trad['pass_share_interval'])} "
                   f"(PV to the "
                   f"{trad.get('reference', 'chief')} reference"
-                  + "".join(f", {r} {fmt(v['yield_trials'], '.1%')}" for r, v in trad.get("by_reference_at_sigma_90", {}).items()
-                            if r != trad.get("reference"))
+                  + "".join(f", {r} {_rate_cell(round(v['yield_trials'] * trad['trials']), trad['trials'], v.get('yield_trials_interval'))}"
+                            for r, v in trad.get("by_reference_at_sigma_90", {}).items() if r != trad.get("reference"))
                   + f"), {len(trad['evaluations'])} σ evaluated in {trad['seconds']:.1f} s")
     con.print(f"results in {run_dir}/montecarlo.yaml and {run_dir}/montecarlo/"
               + (" (figures in figures/, report.html updated)" if doc.get("figures") else ""))
