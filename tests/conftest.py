@@ -39,7 +39,6 @@ TRUTH_KINDS = ("closed form", "OpticStudio export", "peer programs", "published 
 #: (regex on the skip reason, how many tests may skip for it, why that is acceptable in CI)
 ALLOWED_SKIPS = [
     (r"pip could not build the example package", 1, "needs network access to build a wheel"),
-    (r"regression pins were made on another numerical stack", 1, "pins are stack-specific by design"),
     (r"no OpenBLAS with thread controls", 1, "depends on the BLAS numpy was built with"),
     (r"optional extra surfvar\[glass\] \(refractiveindex\) not installed", 8,
      "the README's test command does not install the glass extra (tests/test_glass_sources.py)"),

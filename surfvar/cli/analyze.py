@@ -123,15 +123,15 @@ class _Progress:
                     + ("unbounded (any error of the band passes)" if st.get("unbounded") else
                        f"no envelope exists (the nominal PV {fmt(st.get('smallest_threshold_waves'), '.4f')} λ is "
                        "above W)" if st.get("envelope_exists") is False else
-                       f"guaranteed variation RMS {fmt(st.get('variation_rms_um'), '.4g')} µm")
-                    + f", worst PV {fmt(st.get('worst_pv_waves'), '.4f')} λ (real rays)")
+                       f"guaranteed, mean width {fmt(st.get('width_mean_um', st.get('variation_mean_um')), '.4g')} µm")
+                    + f", worst PV {fmt(st.get('worst_pv_waves'), '.4f')} λ (real rays, {st.get('reference')} reference)")
             if bd.get("warnings"):
                 text += " — NOT TRUSTED: " + "; ".join(bd["warnings"])
             self.lines(text)
             self.bars.print(text)
             return
-        text = (f"band {lab} done in {bd['seconds']:.1f} s ({len(self.kept)}/{self.n_bands}): variation RMS "
-                f"{fmt(st.get('variation_rms_um'), '.4g')} µm, SlopeRMS {fmt(sd['upper']['slope_rms_eq8_urad'], '.4g')}"
+        text = (f"band {lab} done in {bd['seconds']:.1f} s ({len(self.kept)}/{self.n_bands}): mean width "
+                f"{fmt(st.get('width_mean_um', st.get('variation_mean_um')), '.4g')} µm, SlopeRMS {fmt(sd['upper']['slope_rms_eq8_urad'], '.4g')}"
                 f" / {fmt(sd['lower']['slope_rms_eq8_urad'], '.4g')} µrad, fwd max PV "
                 f"{fmt(sd['upper'].get('forward_max_pv_waves'), '.4f')} / {fmt(sd['lower'].get('forward_max_pv_waves'), '.4f')} λ")
         if bd.get("warnings"):

@@ -120,7 +120,7 @@ def report_run(run: Path, quiet: bool = False) -> list:
         fig_map["bands"][key] = fb
     if rd.sweep.is_file() and len(summary.get("bands", [])) > 1:
         fig_map["sweep"] = plots.sweep_curve(rd.sweep, rd.sweep_figure)
-        figs.append(("SlopeRMS vs variation RMS", fig_map["sweep"]))
+        figs.append(("SlopeRMS vs width RMS", fig_map["sweep"]))
     # the Monte Carlo's own figures, drawn as `surfvar montecarlo` draws them (titles, threshold)
     mc_doc = None
     if rd.montecarlo_yaml.is_file():

@@ -70,7 +70,7 @@ def sweep_curve(csv_path, path, title: str = "") -> Path:
         if np.isfinite(su[i]) and np.isfinite(sl[i]):
             ax.plot([min(su[i], sl[i]), max(su[i], sl[i])], [rms[i], rms[i]], color="tab:blue", lw=1.0,
                     zorder=2)
-    _curves(ax, s, ok, num, "variation RMS")
+    _curves(ax, s, ok, num, "width RMS (upper − lower)")
     for i in ok:
         if kinds[i] != "slope":
             unit = "cyc/D" if kinds[i] == "frequency" else kinds[i]
@@ -86,7 +86,7 @@ def sweep_curve(csv_path, path, title: str = "") -> Path:
     else:
         ax.legend(fontsize=8, loc="best")
     ax.set_xlabel("SlopeRMS, Eq. 8 (µrad)")
-    ax.set_ylabel("surface variation (µm)")
+    ax.set_ylabel("envelope width upper − lower (µm)")
     ax.set_ylim(bottom=min(0.0, float(np.nanmin(num["tightest_um"][ok])) if ok.size and
                            np.isfinite(num["tightest_um"][ok]).any() else 0.0))
     xr = [float(np.nanmax(s[ok]))] if ok.size else [1.0]
@@ -95,7 +95,7 @@ def sweep_curve(csv_path, path, title: str = "") -> Path:
     ax.set_xlim(0.0, 1.12 * max(max(xr), 1e-9))
     ax.grid(True, lw=0.3, alpha=0.6)
     n_bands = len(df)
-    ax.set_title(f"{title or 'Surface variation versus SlopeRMS'}\n{n_bands} band(s); x = mean achieved "
+    ax.set_title(f"{title or 'Envelope width versus SlopeRMS'}\n{n_bands} band(s); x = mean achieved "
                  "SlopeRMS of the upper and lower solutions (bar: their spread)", fontsize=9)
     return save_png(fig, path)
 
@@ -124,8 +124,10 @@ def _guaranteed_curve(df, num, kinds, path, title: str) -> Path:
             a = float(lo_e[i]) if np.isfinite(lo_e[i]) else 0.0
             ax.axvspan(a, float(x[i]), color="tab:green", alpha=0.14, lw=0, zorder=0)
         first, last = float(np.nanmin(np.where(unb, lo_e, np.inf))), float(np.nanmax(np.where(unb, x, -np.inf)))
-        ax.text(0.5 * (first + last), 0.5 * top, "unbounded:\nany error of\nthe band passes\n(no map)",
-                ha="center", va="center", fontsize=8, color="darkgreen", zorder=4)
+        xmax = max(float(np.nanmax(x)) if np.isfinite(x).any() else 1.0, 1e-9)
+        ax.text(last + 0.01 * xmax, 0.5 * top, "← unbounded: any error\n   of the band passes (no map)",
+                ha="left", va="center", fontsize=8, color="darkgreen", zorder=4,
+                bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.85))
         ax.add_artist(ax.legend(handles=[Patch(color="tab:green", alpha=0.3, label="unbounded band (no map; not a value)")],
                                 fontsize=8, loc="upper right"))
     slope = all(k == "slope" for k in kinds)
