@@ -54,6 +54,7 @@ LAYER_OF = {
     "surfvar.model": "model",
     "surfvar.glass": "model",
     "surfvar.glass_data": "model",
+    "surfvar.glass_data_supplement": "model",
     "surfvar.native": "model",
     "surfvar.importing": "model",
     "surfvar.registry": "model",

@@ -42,7 +42,7 @@ def test_nbk7_data_sheet_lines():
 @pytest.mark.truth("published data: vendors' catalog nd/vd")
 def test_every_builtin_matches_its_catalog_nd_vd():
     entries = glass.builtin_entries()
-    assert 100 < len(entries) < 300
+    assert 500 < len(entries) < 700          # the makers' current catalogs and the supplement
     strict = 0
     for e in entries:
         nd, vd = glass.nd_vd(e.medium())
@@ -295,8 +295,8 @@ def test_lookup_unknown_glass_errors():
         glass.lookup("NOSUCH9", ["SCHOTT", "HOYA"])
     msg = str(ei.value)
     assert "NOSUCH9" in msg and "SCHOTT, HOYA" in msg and "--glass-catalog" in msg and ".agf" in msg
-    with pytest.raises(InputError, match="N-SK16"):
-        glass.lookup("SK16", ["SCHOTT"])      # obsolete: successor named, never substituted
+    with pytest.raises(InputError, match="N-LASF9"):
+        glass.lookup("LASF9", ["SCHOTT"])     # obsolete, in no source: successor named, never substituted
     assert glass.successors("LAKN22") == ["N-LAK22"]
     assert glass.successors("N-BK7") == []
 
@@ -333,12 +333,11 @@ def _lens_glass_lines():
     return out
 
 
-OBSOLETE_OR_UNKNOWN = {"BAF4", "BAK5", "BK7", "K5", "KF9", "LAFN21", "LAK33", "LASFN31", "N-FK56",
-                       "N-LASF55", "N-PSK58", "PSK3", "SF3", "SK16", "SK4", "N15",
-                       "REALVIEW_1.9_LIGHTWEIGHT"}
-
-
 def test_glasses_of_the_real_lens_files_resolve_or_are_refused_clearly():
+    """Every catalog glass the shared files name is found in the catalogs they list (before the
+    supplement: BAF4, BAK5, BK7, K5, KF9, LAF2, LAFN21, LAK33, LASFN31, N-FK56, N-PSK58, PSK3, SK16,
+    SK4 were refused; before SCHOTT's 2025 catalog and MISC N15 also N-LASF55, SF3, N15 and
+    REALVIEW_1.9_LIGHTWEIGHT)."""
     if not LENSES.is_dir():
         pytest.skip(f"real prescriptions not found at {LENSES}")
     rows = _lens_glass_lines()
@@ -350,13 +349,13 @@ def test_glasses_of_the_real_lens_files_resolve_or_are_refused_clearly():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", glass.GlassWarning)
             try:
-                m = glass.lookup(name, gcat)
+                m = glass.lookup(name, gcat, strict=bool(gcat))
             except InputError as exc:
                 assert name in str(exc) and "--glass-catalog" in str(exc)
                 refused.add(name.upper())
                 continue
         assert 1.4 < m.index_at(0.5875618) < 2.1, (fname, name)
-    assert refused <= OBSOLETE_OR_UNKNOWN, refused - OBSOLETE_OR_UNKNOWN
+    assert refused == set()
 
 
 # --------------------------------------------------------------------------------------------

@@ -9,12 +9,15 @@ Truth used
   nd 1.74000, nF 1.75866, nC 1.73242; RealView 1.9 lightweight nd 1.922002 vd 21.44.
 * The six-digit glass codes of SCHOTT's obsolete glasses (BK7 517642, SK16 620603, SK4 613586,
   K5 522595, PSK3 552635): the successor table's old nd/vd must round to them.
+* Robb & Mercado, Appl. Opt. 22, 1198 (1983), Table V (the 1980 SCHOTT catalog, stated max error
+  6e-5): the nd of every obsolete glass of the successor table that is now built in with SCHOTT's
+  data must agree with it.
 * A second implementation of the same vendor data: the refractiveindex.info pages carry the
   vendors' coefficients in another formula layout (formula 2 / 3 instead of Sellmeier / Schott /
   9-term series); evaluated by surfvar's ``rii`` formulas they must give the built-in indices.
 * Closed forms for hand-written database pages (formula 2, 3, 5, tables).
 * The peers' figures (PEER_FIGURES.md, optiland, whose BK7 is SCHOTT's current data) for
-  Doublet.ZMX with BK7 replaced by its successor.
+  Doublet.ZMX with SCHOTT's BK7 (whose published Sellmeier coefficients are N-BK7's).
 """
 from __future__ import annotations
 
@@ -92,12 +95,34 @@ def test_fiber_coupling_imports_with_n15():
 def test_successor_table_rows_are_consistent():
     rows = glass_data.SUCCESSORS
     assert len(rows) >= 40
+    unused = 0
     for old, new, nd0, vd0, nd1, vd1 in rows:
         e = glass.catalog_entry(new, "SCHOTT")
         assert (e.nd, e.vd) == (nd1, vd1)
-        assert old not in glass.builtin_names()                  # obsolete: not a current glass
         assert abs(nd1 - nd0) <= 5e-4 and abs(vd1 - vd0) <= 0.008 * vd0
         assert new == "N-" + old or new.startswith("N-") and len(new) <= len(old) + 3
+        # a glass built in with SCHOTT's own data is never replaced by its successor
+        built_in = old in glass.builtin_names()
+        assert (glass.successor(old) is None) == built_in
+        unused += built_in
+    assert unused == 45 and len(rows) - unused == 7
+
+
+@pytest.mark.truth("published data: Robb & Mercado 1983 Table V (1980 SCHOTT catalog)")
+def test_obsolete_glasses_now_built_in_agree_with_the_1980_catalog():
+    """The successor table holds, for 52 obsolete SCHOTT glasses, nd and vd of the 1980 catalog as
+    Robb & Mercado fitted them (stated max error 0.6-6e-5 in n). 45 of them are now built in with
+    the data of OpticStudio's SCHOTT.AGF: their formula nd must agree with the 1980 nd."""
+    n = 0
+    for old, _new, nd0, _vd0, _nd1, _vd1 in glass_data.SUCCESSORS:
+        if old not in glass.builtin_names():
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", glass.GlassWarning)
+            m = glass.lookup(old, ["SCHOTT"], strict=True, database=False)
+        assert glass.nd_vd(m)[0] == pytest.approx(nd0, abs=6e-5), old
+        n += 1
+    assert n == 45
 
 
 @pytest.mark.parametrize("old,code,new", [
@@ -105,12 +130,22 @@ def test_successor_table_rows_are_consistent():
     ("K5", "522595", "N-K5"), ("PSK3", "552635", "N-PSK3"),
 ])
 def test_successor_old_values_match_the_glass_codes(old, code, new):
-    s = glass.successor(old)
-    assert s is not None and s.successor == new
-    assert f"{round((s.nd_obsolete - 1) * 1000):03d}" == code[:3]
-    assert abs(s.vd_obsolete - int(code[3:]) / 10) <= 0.2        # a Buchdahl fit: vd to ~0.1
-    assert glass.successor(old + "_SCHOTT") == s                 # CODE V spelling
-    assert glass.successor("N-" + old) is None
+    row = [r for r in glass_data.SUCCESSORS if r[0] == old]
+    assert len(row) == 1 and row[0][1] == new
+    nd0, vd0 = row[0][2], row[0][3]
+    assert f"{round((nd0 - 1) * 1000):03d}" == code[:3]
+    assert abs(vd0 - int(code[3:]) / 10) <= 0.2                 # a Buchdahl fit: vd to ~0.1
+    # built in now with SCHOTT's own data: the catalog nd/vd have the code exactly
+    e = glass.catalog_entry(old, "SCHOTT")
+    assert glass.glass_code(e.nd, e.vd) == code
+    assert glass.successor(old) is None and glass.successor(old + "_SCHOTT") is None
+
+
+def test_successor_of_a_glass_no_source_has():
+    s = glass.successor("LASF9")
+    assert s is not None and s.successor == "N-LASF9" and "LASF9" not in glass.builtin_names()
+    assert glass.successor("LASF9_SCHOTT") == s                  # CODE V spelling
+    assert glass.successor("N-LASF9") is None
 
 
 def test_no_successor_outside_the_tolerance():
@@ -161,56 +196,74 @@ def _zmx(tmp_path, gcat="SCHOTT", g1="N-BK7", g2="F2"):
 
 
 def test_gcat_is_searched_strictly_in_order(tmp_path):
-    """A glass outside the file's GCAT catalogs is not taken silently: LAF2 of a SCHOTT file is
-    refused (HOYA's LAF2 is named in the message as another maker's glass), taken from HOYA
-    when the file lists HOYA, and with other-catalog only on request, reported."""
+    """A glass outside the file's GCAT catalogs is not taken silently: HOYA's TAF1 in a SCHOTT file
+    is refused (named in the message as another maker's glass), taken from HOYA when the file
+    lists HOYA, and with other-catalog only on request, reported. LAF2 is in both SCHOTT (an
+    obsolete glass) and HOYA: each file gets the maker it lists."""
     with pytest.raises(InputError) as ei:
-        zemax.load(_zmx(tmp_path, g1="LAF2"))
+        zemax.load(_zmx(tmp_path, g1="TAF1"))
     msg = str(ei.value)
-    assert "glass 'LAF2' not found (requested catalogs: SCHOTT)" in msg and "built-in HOYA catalog" in msg
+    assert "glass 'TAF1' not found (requested catalogs: SCHOTT)" in msg and "built-in HOYA catalog" in msg
     assert "--glass-substitute other-catalog" in msg and "--glass-catalog" in msg and "t.zmx:16" in msg
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        imp = zemax.load(_zmx(tmp_path, gcat="SCHOTT HOYA", g1="LAF2"))
+        imp = zemax.load(_zmx(tmp_path, gcat="SCHOTT HOYA", g1="TAF1"))
     assert imp.system.surfaces[1].medium.catalog == "HOYA"
     assert not any("SUBSTITUTION" in n for n in imp.notes)
     with pytest.warns(glass.GlassWarning, match="GLASS SUBSTITUTION"):
-        imp = zemax.load(_zmx(tmp_path, g1="LAF2"), glass_substitute="other-catalog")
+        imp = zemax.load(_zmx(tmp_path, g1="TAF1"), glass_substitute="other-catalog")
     assert imp.system.surfaces[1].medium.catalog == "HOYA"
-    assert imp.notes[0].startswith("GLASS SUBSTITUTION: 1 catalog glass(es)") and "LAF2 -> LAF2" in imp.notes[0]
-    assert any(n.startswith("glass substitution: other catalog: LAF2") and "HOYA" in n and "surface(s) 1" in n
+    assert imp.notes[0].startswith("GLASS SUBSTITUTION: 1 catalog glass(es)") and "TAF1 -> TAF1" in imp.notes[0]
+    assert any(n.startswith("glass substitution: other catalog: TAF1") and "HOYA" in n and "surface(s) 1" in n
                for n in imp.notes)
     # a file listing HOYA first still gets SCHOTT's N-BK7 (HOYA has none)
     imp = zemax.load(_zmx(tmp_path, gcat="HOYA SCHOTT"))
     assert imp.system.surfaces[1].medium.catalog == "SCHOTT"
+    # LAF2: SCHOTT's obsolete glass for a SCHOTT file (announced), HOYA's for a HOYA file (not)
+    imp = zemax.load(_zmx(tmp_path, g1="LAF2"))
+    assert imp.system.surfaces[1].medium == glass.catalog_entry("LAF2", "SCHOTT").medium()
+    assert any(n.startswith("surface 1: glass 'LAF2': SCHOTT LAF2 (nd 1.74400 vd 44.72) is an obsolete SCHOTT "
+                            "glass") for n in imp.notes)
+    imp = zemax.load(_zmx(tmp_path, gcat="HOYA SCHOTT", g1="LAF2"))
+    assert imp.system.surfaces[1].medium.catalog == "HOYA" and not any("LAF2" in n for n in imp.notes)
 
 
 def test_successor_is_opt_in_and_reported(tmp_path):
-    p = _zmx(tmp_path, g1="BK7", g2="SK16")
+    """LASF9 and PK51: obsolete SCHOTT glasses no source has (OpticStudio's 2008 catalog lacks them
+    too); the successor substitution replaces them only on request, reported."""
+    p = _zmx(tmp_path, g1="LASF9", g2="PK51")
     with pytest.raises(InputError) as ei:
         zemax.load(p)
     msg = str(ei.value)
-    assert "glass 'BK7' not found" in msg and "--glass-substitute successor uses SCHOTT's successor N-BK7" in msg
-    assert "nd 1.51680 vd 64.09" in msg and "nd 1.51680 vd 64.17" in msg
+    assert "glass 'LASF9' not found" in msg and "--glass-substitute successor uses SCHOTT's successor N-LASF9" in msg
+    assert "nd 1.85026 vd 32.28" in msg and "nd 1.85025 vd 32.17" in msg
     with pytest.warns(glass.GlassWarning, match="GLASS SUBSTITUTION"):
         imp = zemax.load(p, glass_substitute="successor")
     s = imp.system
-    assert [s.surfaces[k].medium.name for k in (1, 3)] == ["N-BK7", "N-SK16"]
-    assert s.surfaces[1].medium == glass.lookup("N-BK7", database=False)
+    assert [s.surfaces[k].medium.name for k in (1, 3)] == ["N-LASF9", "N-PK51"]
+    assert s.surfaces[1].medium == glass.lookup("N-LASF9", database=False)
     head = imp.notes[0]
-    assert head.startswith("GLASS SUBSTITUTION: 2 catalog glass(es)") and "BK7 -> N-BK7" in head \
-        and "SK16 -> N-SK16" in head and "--glass-substitute successor" in head
+    assert head.startswith("GLASS SUBSTITUTION: 2 catalog glass(es)") and "LASF9 -> N-LASF9" in head \
+        and "PK51 -> N-PK51" in head and "--glass-substitute successor" in head
     lines = [n for n in imp.notes if n.startswith("glass substitution: successor:")]
     assert len(lines) == 2
-    assert "BK7 (obsolete SCHOTT, nd 1.51680 vd 64.09" in lines[0] and "N-BK7 (nd 1.51680 vd 64.17)" in lines[0]
+    assert "LASF9 (obsolete SCHOTT, nd 1.85026 vd 32.28" in lines[0] and "N-LASF9 (nd 1.85025 vd 32.17)" in lines[0]
     assert lines[0].endswith("on surface(s) 1") and lines[1].endswith("on surface(s) 3")
     assert "Robb & Mercado" in lines[0]
     # not offered when the file does not list SCHOTT
     with pytest.raises(InputError, match="does not apply: the file's catalogs HOYA do not include SCHOTT"):
-        zemax.load(_zmx(tmp_path, gcat="HOYA", g1="BK7"), glass_substitute="successor")
+        zemax.load(_zmx(tmp_path, gcat="HOYA", g1="LASF9"), glass_substitute="successor")
     # the substituted model round-trips through .zmx (the successor is written as itself)
     zemax.write_zmx(s, tmp_path / "rt.zmx")
     assert zemax.load(tmp_path / "rt.zmx").system == s
+    # a glass built in with SCHOTT's data is never replaced, even with the option; it is announced
+    # in the notes (no Python warning: that is for substitutions)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        imp = zemax.load(_zmx(tmp_path, g1="BK7", g2="SK16"), glass_substitute="successor")
+    assert [imp.system.surfaces[k].medium.name for k in (1, 3)] == ["BK7", "SK16"]
+    assert not any("SUBSTITUTION" in n for n in imp.notes)
+    assert [n.split(":")[0] for n in imp.notes if "obsolete SCHOTT glass" in n] == ["surface 1", "surface 3"]
 
 
 def test_substitute_option_is_validated(tmp_path):
@@ -222,20 +275,30 @@ def test_substitute_option_is_validated(tmp_path):
 
 
 def test_codev_successor(tmp_path):
-    text = "RDM Y\nEPD 10\nWL 587.56\nYAN 0\nSO 0 1e10\nS 50 5 BK7_SCHOTT\nSTO\nS -50 45\nSI 0 0\n"
-    with pytest.raises(InputError, match="--glass-substitute successor uses SCHOTT's successor N-BK7"):
+    text = "RDM Y\nEPD 10\nWL 587.56\nYAN 0\nSO 0 1e10\nS 50 5 LASF9_SCHOTT\nSTO\nS -50 45\nSI 0 0\n"
+    with pytest.raises(InputError, match="--glass-substitute successor uses SCHOTT's successor N-LASF9"):
         codev.read_seq_text(text, "t.seq")
     with pytest.warns(glass.GlassWarning, match="GLASS SUBSTITUTION"):
         imp = codev.read_seq_text(text, "t.seq", glass_substitute="successor")
-    assert imp.system.surfaces[1].medium.name == "N-BK7"
+    assert imp.system.surfaces[1].medium.name == "N-LASF9"
     assert imp.notes[0].startswith("GLASS SUBSTITUTION: 1") and "on surface(s) 1" in imp.notes[1]
+    # BK7_SCHOTT: SCHOTT's obsolete BK7 itself, with a note naming the source
+    imp = codev.read_seq_text(text.replace("LASF9_SCHOTT", "BK7_SCHOTT"), "t.seq", glass_substitute="successor")
+    assert imp.system.surfaces[1].medium == glass.catalog_entry("BK7", "SCHOTT").medium()
+    assert any("glass 'BK7_SCHOTT': SCHOTT BK7 (nd 1.51680 vd 64.17) is an obsolete SCHOTT glass" in n
+               and "SCHOTT.AGF of 2008-02-26" in n for n in imp.notes)
 
 
-def test_doublet_with_the_successor_matches_optiland(tmp_path):
-    """Doublet.ZMX (BK7 + F2, GCAT SCHOTT): with BK7 -> N-BK7 it imports; optiland (whose BK7 is
-    SCHOTT's current data) gives EFL 99.9999268, RMS 0.09203, PV 0.2607 on axis (65 x 65)."""
-    with pytest.warns(glass.GlassWarning, match="BK7 -> N-BK7"):
-        imp = zemax.load(lens("pyzdde/Doublet.ZMX"), glass_substitute="successor")
+@pytest.mark.truth("peer programs: optiland's figures of Doublet.ZMX (PEER_FIGURES.md)")
+def test_doublet_with_schott_bk7_matches_optiland():
+    """Doublet.ZMX (BK7 + F2, GCAT SCHOTT) imports by default with SCHOTT's BK7, whose published
+    Sellmeier coefficients are N-BK7's; optiland (whose BK7 is SCHOTT's current data) gives EFL
+    99.9999268, RMS 0.09203, PV 0.2607 on axis (65 x 65)."""
+    imp = zemax.load(lens("pyzdde/Doublet.ZMX"))
+    m = imp.system.surfaces[1].medium
+    assert (m.name, m.catalog) == ("BK7", "SCHOTT")
+    assert m.coefficients == glass.catalog_entry("N-BK7", "SCHOTT").coefficients
+    assert any("glass 'BK7'" in n and "obsolete SCHOTT glass" in n for n in imp.notes)
     r = wavefront.trace(imp.system, fields="0,0", pupil="square:65")
     assert r.efl == pytest.approx(99.9999268, rel=1e-6)
     assert r.results[0].rms == pytest.approx(0.09203, rel=5e-3)
@@ -309,17 +372,18 @@ def test_database_pages_reproduce_the_builtin_vendor_data(name, catalog):
 
 @needs_db
 def test_database_is_searched_only_for_the_requested_makers():
-    """SK16 exists in the database only as HIKARI's glass: a SCHOTT request does not take it
-    (neither strict nor lenient), a request without catalogs or with other-catalog does, noted."""
-    with pytest.raises(InputError, match="A glass named SK16 exists in the optional refractiveindex.info"):
-        glass.lookup("SK16", ["SCHOTT"])
-    with pytest.warns(glass.GlassWarning, match="hikari/optical/SK16.yml"):
-        m = glass.lookup("SK16")
-    assert m.catalog == "HIKARI" and glass.nd_vd(m)[0] == pytest.approx(1.620409, abs=1e-6)
+    """SF7 exists in the database only as HIKARI's glass (SCHOTT's obsolete SF7 is in no source): a
+    SCHOTT request does not take it (neither strict nor lenient), a request without catalogs or
+    with other-catalog does, noted."""
+    with pytest.raises(InputError, match="A glass named SF7 exists in the optional refractiveindex.info"):
+        glass.lookup("SF7", ["SCHOTT"])
+    with pytest.warns(glass.GlassWarning, match="hikari/optical/SF7.yml"):
+        m = glass.lookup("SF7")
+    assert m.catalog == "HIKARI" and 1.63 < glass.nd_vd(m)[0] < 1.65
     with pytest.warns(glass.GlassWarning, match="not in catalog\\(s\\) SCHOTT"):
-        assert glass.lookup("SK16", ["SCHOTT"], anywhere=True).catalog == "HIKARI"
-    with pytest.warns(glass.GlassWarning, match="ohara/optical/L-LAH53.yml"):
-        m = glass.lookup("L-LAH53", ["SCHOTT", "OHARA"], strict=True)
+        assert glass.lookup("SF7", ["SCHOTT"], anywhere=True).catalog == "HIKARI"
+    with pytest.warns(glass.GlassWarning, match="ohara/optical/L-LAH81.yml"):
+        m = glass.lookup("L-LAH81", ["SCHOTT", "OHARA"], strict=True)
     assert m.catalog == "OHARA" and 1.80 < glass.nd_vd(m)[0] < 1.81
 
 
@@ -339,15 +403,15 @@ def test_cli_glass_substitute(tmp_path):
 
     exe = Path(sys.executable).with_name("surfvar")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "surfvar.cli"]
-    p = _zmx(tmp_path, g1="BK7")
+    p = _zmx(tmp_path, g1="LASF9")
     res = subprocess.run(cmd + ["import", str(p)], capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "Traceback" not in res.stderr
     err = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(err) == 1 and "glass 'BK7' not found" in err[0] and "--glass-substitute successor" in err[0]
+    assert len(err) == 1 and "glass 'LASF9' not found" in err[0] and "--glass-substitute successor" in err[0]
     res = subprocess.run(cmd + ["import", str(p), "--glass-substitute", "successor"], capture_output=True, text=True,
                          timeout=120)
     assert res.returncode == 0, res.stderr
-    assert "note: GLASS SUBSTITUTION: 1 catalog glass(es)" in res.stdout and "BK7 -> N-BK7" in res.stdout
+    assert "note: GLASS SUBSTITUTION: 1 catalog glass(es)" in res.stdout and "LASF9 -> N-LASF9" in res.stdout
     res = subprocess.run(cmd + ["trace", str(p), "--glass-substitute", "successor", "--fields", "0,0"],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
@@ -355,3 +419,11 @@ def test_cli_glass_substitute(tmp_path):
     res = subprocess.run(cmd + ["import", str(p), "--glass-substitute", "maybe"], capture_output=True, text=True,
                          timeout=120)
     assert res.returncode == 2 and "glass_substitute must be none or one or more of" in res.stderr
+    # SCHOTT's BK7 imports without options; the note names the glass's status and source
+    (tmp_path / "bk7").mkdir()
+    res = subprocess.run(cmd + ["import", str(_zmx(tmp_path / "bk7", g1="BK7"))], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    flat = " ".join(res.stdout.split())
+    assert "glass 'BK7': SCHOTT BK7 (nd 1.51680 vd 64.17) is an obsolete SCHOTT glass" in flat
+    assert "SCHOTT.AGF of 2008-02-26" in flat

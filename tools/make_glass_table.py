@@ -46,6 +46,7 @@ import argparse
 import math
 import re
 import sys
+import textwrap
 import unicodedata
 import warnings
 from pathlib import Path
@@ -72,6 +73,11 @@ SELECT = {
     "SUMITA": ["K-BK7", "K-PBK40", "K-LAFK55", "K-SK16", "K-SFLD10"],
     "HIKARI": ["J-BK7A", "J-FK5", "J-SF6", "J-LASF016", "J-LAK14", "J-SK16", "J-F2"],
 }
+
+
+def _selected(catalog: str):
+    """The default row filter of a reader: the glasses SELECT names for ``catalog``."""
+    return lambda name, sheet="": name.upper() in SELECT[catalog]
 
 
 def clean_name(v) -> str:
@@ -268,11 +274,12 @@ def successor_table(robb: dict, entries) -> list:
     return out
 
 
-def read_ohara(d: Path):
+def read_ohara(d: Path, pick=None):
     f = d / "OHARA.xlsx"
+    pick = pick or _selected("OHARA")
     out = []
     for name, row, header, sheet in rows_of(f, 1, "B", 2, sheets=("glasses",)):
-        if name.upper() not in SELECT["OHARA"]:
+        if not pick(name, sheet):
             continue
         cols = index_columns(header, "E", "X")
         rng, checks = tabulated(row, cols)
@@ -284,14 +291,14 @@ def read_ohara(d: Path):
     return out, "OHARA.xlsx (OHARA catalog spreadsheet: sheets 'Recommended glasses', 'Low Tg glasses')"
 
 
-def read_hoya(d: Path):
+def read_hoya(d: Path, pick=None):
     f = d / "HOYA.xlsx"
     df = pd.read_excel(f, header=None, sheet_name=0)
     header, wl_row = df.iloc[1].tolist(), df.iloc[3].tolist()
     out = []
     for r in range(4, df.shape[0]):
         name = df.iloc[r, col("C")]
-        if not isinstance(name, str) or clean_name(name).upper() not in SELECT["HOYA"]:
+        if not isinstance(name, str) or not (pick or _selected("HOYA"))(clean_name(name), ""):
             continue
         row = df.iloc[r].tolist()
         cols = index_columns(header, "K", "AA", wl_row=wl_row)
@@ -305,14 +312,14 @@ def read_hoya(d: Path):
     return out, f"HOYA.xlsx (HOYA catalog spreadsheet, sheet {pd.ExcelFile(f).sheet_names[0]!r})"
 
 
-def read_cdgm(d: Path):
+def read_cdgm(d: Path, pick=None):
     f = d / "CDGM.xls"
     df = pd.read_excel(f, header=None, sheet_name=0)
     header, wl_row = df.iloc[0].tolist(), df.iloc[1].tolist()
     out = []
     for r in range(2, df.shape[0]):
         name = df.iloc[r, 0]
-        if not isinstance(name, str) or clean_name(name).upper() not in SELECT["CDGM"]:
+        if not isinstance(name, str) or not (pick or _selected("CDGM"))(clean_name(name), ""):
             continue
         row = df.iloc[r].tolist()
         cols = index_columns(header, "C", "P", wl_row=wl_row)
@@ -323,14 +330,14 @@ def read_cdgm(d: Path):
     return out, f"CDGM.xls (CDGM catalog spreadsheet, sheet {pd.ExcelFile(f).sheet_names[0]!r})"
 
 
-def read_sumita(d: Path):
+def read_sumita(d: Path, pick=None):
     f = d / "SUMITA.xlsx"
     df = pd.read_excel(f, header=None, sheet_name=0)
     header = df.iloc[1].tolist()
     out = []
     for r in range(2, df.shape[0]):
         name = df.iloc[r, col("C")]
-        if not isinstance(name, str) or clean_name(name).upper() not in SELECT["SUMITA"]:
+        if not isinstance(name, str) or not (pick or _selected("SUMITA"))(clean_name(name), ""):
             continue
         row = df.iloc[r].tolist()
         cols = index_columns(header, "H", "V")
@@ -345,7 +352,7 @@ def read_sumita(d: Path):
     return out, f"SUMITA.xlsx (SUMITA catalog spreadsheet {ver}, {pd.Timestamp(df.iloc[0, 2]).date()})"
 
 
-def read_hikari(d: Path):
+def read_hikari(d: Path, pick=None):
     f = d / "HIKARI.xlsx"
     df = pd.read_excel(f, header=None, sheet_name=0)
     # header row 2: index columns are 'ｔ\n1.01398' (line letter, wavelength µm) or a bare wavelength
@@ -360,7 +367,7 @@ def read_hikari(d: Path):
     out = []
     for r in range(3, df.shape[0]):
         name = df.iloc[r, 0]
-        if not isinstance(name, str) or clean_name(name).upper() not in SELECT["HIKARI"]:
+        if not isinstance(name, str) or not (pick or _selected("HIKARI"))(clean_name(name), ""):
             continue
         row = df.iloc[r].tolist()
         cols = cols_info
@@ -421,16 +428,297 @@ def defined_misc():
              "dispersion-free n = 1.5 at every wavelength (Zemax MISC catalog's simulated glass N15)")]
 
 
+# --------------------------------------------------------------------------------------------
+# --supplement: surfvar/glass_data_supplement.py
+# --------------------------------------------------------------------------------------------
+
+#: Zemax AGF glass status (NM record, 8th field) -> word
+AGF_STATUS = {0: "standard", 1: "preferred", 2: "obsolete", 3: "special", 4: "melt"}
+#: the AGF formula numbers a supplement entry may use -> surfvar formula (others are refused)
+AGF_FORMULA = {1: "schott", 2: "sellmeier1", 3: "herzberger", 5: "conrady", 9: "sellmeier4", 12: "extended2"}
+
+#: precision-moulding ("low Tg") glasses taken from the makers' spreadsheets: catalog -> row test
+#: (name, sheet). OHARA names its sheet; HOYA M-/MC-, CDGM D-, HIKARI Q- and SUMITA's K-P / K-V
+#: series are the makers' moulding glasses.
+MOULDING = {
+    "OHARA": lambda name, sheet: "Low Tg" in sheet,
+    "HOYA": lambda name, sheet: name.upper().startswith(("M-", "MC-")),
+    "CDGM": lambda name, sheet: name.upper().startswith("D-"),
+    "SUMITA": lambda name, sheet: name.upper().startswith(("K-P", "K-V")),
+    "HIKARI": lambda name, sheet: name.upper().startswith("Q-"),
+}
+MOULDING_READERS = {"OHARA": "read_ohara", "HOYA": "read_hoya", "CDGM": "read_cdgm", "SUMITA": "read_sumita",
+                    "HIKARI": "read_hikari"}
+
+
+def name_key(name: str) -> str:
+    """surfvar.glass's matching key: case, '-', '_', blanks and '®' are not significant."""
+    return re.sub(r"[-_\s®]", "", str(name)).upper()
+
+
+def read_agf_records(f: Path):
+    """(CC header lines, records) of an AGF catalog; a record is a dict with the NM line's name,
+    formula number, nd, vd and status, the CD coefficients and the LD range, as written."""
+    raw = f.read_bytes()
+    text = raw.decode("utf-16") if raw[:2] in (b"\xff\xfe", b"\xfe\xff") else raw.decode("latin-1")
+    header, recs, cur = [], [], None
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        t = line.split()
+        if not t:
+            continue
+        if t[0] == "CC":
+            header.append(line[2:].strip())
+        elif t[0] == "NM":
+            if len(t) < 8:
+                raise SystemExit(f"{f}:{lineno}: NM line with {len(t)} fields, expected 8 or more")
+            cur = {"name": t[1], "formula": int(float(t[2])), "nd": float(t[4]), "vd": float(t[5]),
+                   "status": int(float(t[7])), "line": lineno, "cd": None, "ld": None}
+            recs.append(cur)
+        elif t[0] == "CD" and cur is not None:
+            cur["cd"] = [float(v) for v in t[1:]]
+        elif t[0] == "LD" and cur is not None:
+            cur["ld"] = (float(t[1]), float(t[2]))
+    return [h for h in header if h], recs
+
+
+def rii_schott_pages(rii_db: Path) -> dict:
+    """{name key: page} of the SCHOTT pages of a refractiveindex.info database (``data`` folder)."""
+    root = rii_db / "specs" / "schott"
+    return {name_key(f.stem): f for f in sorted(root.rglob("*.yml")) if f.name != "about.yml"}
+
+
+def rii_page_medium(page: Path):
+    """(medium, reference text) of a database page's first formula / table entry, or None."""
+    import yaml
+
+    from surfvar.model import Medium
+
+    doc = yaml.safe_load(page.read_text(encoding="utf-8")) or {}
+    ref = re.sub(r"<[^>]+>", "", str(doc.get("REFERENCES", ""))).strip()
+    for d in doc.get("DATA", ()) or ():
+        typ = str(d.get("type", ""))
+        if typ.startswith("formula "):
+            c = tuple(float(v) for v in str(d.get("coefficients", "")).split())
+            while len(c) > 1 and len(c) % 2 == 0:
+                c = c[:-1]
+            return Medium(kind="formula", name=page.stem, formula="rii" + typ.split()[1], coefficients=c), ref
+        if typ == "tabulated n" or typ == "tabulated nk":
+            rows = [ln.split() for ln in str(d.get("data", "")).strip().splitlines() if ln.strip()]
+            wl, n = [float(r[0]) for r in rows], [float(r[1]) for r in rows]
+            return Medium(kind="formula", name=page.stem, formula="table", coefficients=tuple(wl + n)), ref
+    return None
+
+
+#: wavelengths (µm) at which two sources of one glass are compared
+COMPARE_UM = (0.4358343, 0.4861327, 0.546074, 0.5875618, 0.6562725, 0.85211, 1.01398)
+
+
+def schott_agf_rows(f: Path, origin: str, have: set, rii_db: Path | None, robb: dict):
+    """Supplement rows for the SCHOTT glasses of OpticStudio's SCHOTT.AGF that ``have`` (name keys of
+    the SCHOTT glasses already built in) lacks, the cross-check lines for the header, and refusals."""
+    from surfvar import glass
+    from surfvar.dispersion import FORMULA_NCOEF
+
+    header, recs = read_agf_records(f)
+    title = header[0] if header else f.name
+    m = re.search(r"(\d{1,2})(?:st|nd|rd|th)?\s+([A-Z][a-z]+)\s+(\d{4})", title)
+    dated = (pd.Timestamp(f"{m.group(1)} {m.group(2)} {m.group(3)}").date().isoformat() if m else title)
+    pages = rii_schott_pages(rii_db) if rii_db is not None else {}
+    rows, checks, refused = [], [], []
+    for r in recs:
+        k = name_key(r["name"])
+        if k in have:
+            continue
+        if r["formula"] not in AGF_FORMULA or r["cd"] is None or r["ld"] is None:
+            refused.append((r["name"], "SCHOTT", f"{f.name}:{r['line']}: formula {r['formula']} or CD/LD missing"))
+            continue
+        formula = AGF_FORMULA[r["formula"]]
+        coefs = r["cd"][:FORMULA_NCOEF[formula]]
+        status = AGF_STATUS.get(r["status"], f"status {r['status']}")
+        note = [f"{f.name} ({title}), line {r['line']}, status {status}"]
+        from surfvar.model import Medium
+        med = Medium(kind="formula", name=r["name"], formula=formula, coefficients=tuple(coefs))
+        page = pages.get(k)
+        if page is not None:
+            got = rii_page_medium(page)
+            if got is not None:
+                other, ref = got
+                lo, hi = r["ld"]
+                wls = [w for w in COMPARE_UM if lo <= w <= hi]
+                if other.formula == "table":
+                    wls = [w for w in wls if min(other.coefficients[:len(other.coefficients) // 2]) <= w
+                           <= max(other.coefficients[:len(other.coefficients) // 2])]
+                d = max(abs(glass.index_of(med, w) - glass.index_of(other, w)) for w in wls)
+                rel = page.relative_to(rii_db).as_posix()
+                note.append(f"refractiveindex.info {rel} ({ref or 'no reference'}): max |dn| {d:.1e}")
+                checks.append(f"{r['name']}: {f.name} vs refractiveindex.info {rel}: max |dn| {d:.1e} "
+                              f"over {len(wls)} lines")
+        if status == "obsolete":
+            source = (f"an obsolete SCHOTT glass (not in SCHOTT's current catalog); data: SCHOTT's "
+                      f"coefficients in OpticStudio's {f.name} of {dated}")
+        else:
+            source = (f"a SCHOTT glass of no current SCHOTT catalog workbook; data: OpticStudio's {f.name} "
+                      f"of {dated}")
+        rows.append(entry(r["name"], "SCHOTT", formula, coefs, r["nd"], r["vd"], r["ld"], (), "; ".join(note))
+                    + (source,))
+    robb_d = [(name, abs(glass.nd_vd(Medium(kind="formula", name=e[0], formula=e[2], coefficients=e[3]))[0]
+                         - robb[name_key(e[0])][0]))
+              for e in rows for name in [e[0]] if name_key(e[0]) in robb]
+    return rows, checks, refused, robb_d, title
+
+
+def supplement_main(args) -> int:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from surfvar import glass_data  # noqa: E402  (the main table: what the supplement must not repeat)
+
+    have = {}
+    for row in glass_data.GLASSES:
+        have.setdefault(row[1], set()).add(name_key(row[0]))
+    robb = {name_key(k): v for k, v in read_robb_schott(args.robb).items()} if args.robb else {}
+    rows, refused = [], []
+    agf_rows, checks, agf_refused, robb_d, title = schott_agf_rows(
+        args.schott_agf, args.schott_agf_origin, have.get("SCHOTT", set()), args.rii_database, robb)
+    rows += agf_rows
+    refused += agf_refused
+    mould_src = []
+    for cat, test in MOULDING.items():
+        reader = globals()[MOULDING_READERS[cat]]
+        got, src = reader(args.opticalglass, pick=lambda name, sheet, cat=cat, test=test:
+                          test(name, sheet) and name_key(name) not in have.get(cat, set()))
+        mould_src.append(src)
+        for e in got:
+            note = "; ".join(x for x in (e[9], f"{src.split(' (')[0]}: precision-moulding glass") if x)
+            rows.append(e[:9] + (note, ""))
+    # self-check: a row that fails is not built in, and is listed with the reason
+    keep = []
+    for e in rows:
+        bad = entry_problems(e)
+        if bad:
+            refused.append((e[0], e[1], "; ".join(bad)))
+        else:
+            keep.append(e)
+    n_agf = sum(1 for e in keep if e[10])
+    robb_max = max((d for _, d in robb_d), default=float("nan"))
+    robb_over = sorted(n for n, d in robb_d if d > 6e-5)
+
+    def para(text, indent="", first=None):
+        return textwrap.wrap(text, 100, initial_indent=first if first is not None else indent,
+                             subsequent_indent=indent, break_on_hyphens=False)
+
+    lines = ['"""Supplementary built-in glass table (generated by tools/make_glass_table.py --supplement; do',
+             "not edit by hand): glasses real lens files use that the makers' current catalog spreadsheets",
+             "(surfvar.glass_data) lack. surfvar.glass searches it with the main table, catalog by catalog.", ""]
+    lines += para(
+        f"{n_agf} SCHOTT glasses of OpticStudio's catalog {args.schott_agf.name} (\"{title}\"), read from "
+        f"{args.schott_agf_origin}: SCHOTT's obsolete lead and arsenic glasses (BK7, SK16, SK4, KF9, BAF4, "
+        "LAF2, PSK3, BAK5, K5, LAK33, LAFN21, LASFN31, ...), its discontinued N-glasses (N-FK56, N-PSK58, "
+        "...), B270, LITHOSIL-Q and LITHOTEC-CAF2. Coefficients, nd, vd and range are the file's CD / NM / "
+        "LD values digit for digit: SCHOTT's catalog data, which SCHOTT distributes as Zemax catalogs (the "
+        "refractiveindex.info database, CC0, takes its SCHOTT pages from them: 'SCHOTT Zemax catalog "
+        "2017-01-20b (obtained from http://www.schott.com)'). That database has none of BK7, SK16, SK4, KF9, "
+        "BAF4, LAF2, PSK3, BAK5, K5, LAK33, LAFN21, LASFN31, N-FK56, N-PSK58, and neither have the vendors' "
+        "spreadsheets in opticalglass 1.1.1 (current and previous); where the database has a SCHOTT page of "
+        "the same name the indices are compared below. Each of these glasses is announced when resolved "
+        "(column source).", "  ", "* ")
+    lines += para(f"precision-moulding glasses of the makers' catalog spreadsheets (opticalglass "
+                  f"{args.opticalglass_version}):", "  ", "* ")
+    lines += [f"      - {s}" for s in mould_src]
+    lines += para("OHARA's 'Low Tg glasses' sheet, HOYA M- / MC-, CDGM D-, SUMITA K-P / K-V, HIKARI Q- (those "
+                  "the main table lacks); read and checked as the main table's.", "  ")
+    lines += ["", "Cross-checks at generation (the generator prints them):"]
+    lines += para("the same glass in the refractiveindex.info database "
+                  + (f"({args.rii_database_version}):" if args.rii_database else "(not given)"), "    ", "  * ")
+    lines += [f"      {c}" for c in checks] or ["      (none)"]
+    robb_ok = max((d for _, d in robb_d if d <= 6e-5), default=float("nan"))
+    lines += para(
+        "nd against Robb & Mercado, Appl. Opt. 22, 1198 (1983), Table V (1980 SCHOTT catalog, stated max "
+        f"error 0.6-6e-5): {len(robb_d)} glasses of both, {len(robb_d) - len(robb_over)} within {robb_ok:.1e}"
+        + (f"; {', '.join(robb_over)} differ by {min(d for _, d in robb_d if d > 6e-5):.2f} to {robb_max:.2f}: "
+           "that table's rows of those names are other glasses (their nd is not that of the glass code the "
+           "name has in SCHOTT's catalogs)" if robb_over else "") + ".", "    ", "  * ")
+    lines += [""]
+    lines += para("Columns: as surfvar.glass_data.GLASSES (name, catalog, formula, coefficients, catalog nd, vd, "
+                  "wavelength range, checks, note: the glass's own source), then source: what surfvar says when "
+                  "it resolves the glass ('' = nothing). Self-check as the main table's; NOT_BUILT_IN lists the "
+                  "rows of the sources that failed it, with the reason.")
+    lines += ['"""', "",
+        f"SOURCE = {(args.schott_agf.name + ' (' + title + ') from ' + args.schott_agf_origin + '; opticalglass ' + args.opticalglass_version + ' spreadsheets (moulding glasses)')!r}",
+        "",
+        "GLASSES = (",
+    ]
+    for e in keep:
+        name, cat, formula, coefs, nd, vd, lo, hi, chk, note, source = e
+        cs = ", ".join(repr(float(c)) for c in coefs)
+        ch = ", ".join(f"({wl!r}, {n!r})" for wl, n in chk)
+        ch = f"({ch},)" if len(chk) == 1 else f"({ch})"
+        lines.append(f"    ({name!r}, {cat!r}, {formula!r},")
+        lines.append(f"     ({cs}),")
+        lines.append(f"     {nd!r}, {vd!r}, {lo!r}, {hi!r}, {ch},")
+        lines.append(f"     {note!r},")
+        lines.append(f"     {source!r}),")
+    lines.append(")")
+    lines.append("")
+    lines.append("NOT_BUILT_IN = (")
+    for row in refused:
+        lines.append(f"    {row!r},")
+    lines.append(")")
+    args.output.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    for c in checks:
+        print(c)
+    print(f"Robb & Mercado: {len(robb_d)} glasses, max |dnd| {robb_max:.1e}, over 6e-5: {robb_over}")
+    for r in refused:
+        print(f"not built in: {r}", file=sys.stderr)
+    print(f"wrote {len(keep)} glasses ({n_agf} from {args.schott_agf.name}) to {args.output}; "
+          f"{len(refused)} not built in")
+    return 0
+
+
+def entry_problems(e) -> list[str]:
+    """Why a table row is inconsistent (empty: it is consistent): the formula must reproduce the
+    catalog nd (2e-5), vd (0.01, or nF - nC to 1e-5 where the vendor's rounding allows no better)
+    and every tabulated index of the row (2e-5)."""
+    from surfvar import glass
+    from surfvar.model import Medium
+
+    bad = []
+    med = Medium(kind="formula", name=e[0], formula=e[2], coefficients=e[3])
+    nd, vd = glass.nd_vd(med)
+    if e[5] == 0.0 or vd == 0.0:        # a dispersion-free medium: vd is 0 on both sides
+        disp_err = abs(vd - e[5])
+    else:
+        disp_err = abs((nd - 1.0) / vd - (e[4] - 1.0) / e[5])
+    if abs(nd - e[4]) > 2e-5 or (abs(vd - e[5]) > 0.01 and disp_err > 1e-5):
+        bad.append(f"{e[1]} {e[0]}: formula nd {nd:.6f} vd {vd:.3f} vs catalog {e[4]} {e[5]} "
+                   f"(nF-nC differs by {disp_err:.1e})")
+    for wl, n in e[8]:
+        if abs(glass.index_of(med, wl) - n) > 2e-5:
+            bad.append(f"{e[1]} {e[0]}: n({wl}) formula {glass.index_of(med, wl):.6f} vs {n}")
+    return bad
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--opticalglass", type=Path, required=True, help="opticalglass/data directory")
-    ap.add_argument("--rii", type=Path, required=True, help="refractiveindex.info data-nk directory")
+    ap.add_argument("--rii", type=Path, help="refractiveindex.info data-nk directory (main table)")
+    ap.add_argument("--supplement", action="store_true",
+                    help="write the supplementary table (glass_data_supplement.py) instead of the main one")
+    ap.add_argument("--schott-agf", type=Path, help="--supplement: OpticStudio's SCHOTT.AGF (2008, with obsolete glasses)")
+    ap.add_argument("--schott-agf-origin", default="?", help="--supplement: where that file was taken from")
+    ap.add_argument("--rii-database", type=Path,
+                    help="--supplement: a refractiveindex.info database 'data' folder, for cross-checks")
+    ap.add_argument("--rii-database-version", default="?")
     ap.add_argument("--opticalglass-version", default="?")
     ap.add_argument("--optiland-version", default="?")
     ap.add_argument("--schott-overview", type=Path, help="SCHOTT optical glass overview workbook (.xlsx)")
     ap.add_argument("--robb", type=Path, help="robb1983_data_final.txt (Robb & Mercado 1983, Table V)")
     ap.add_argument("-o", "--output", type=Path, required=True)
     args = ap.parse_args(argv)
+    if args.supplement:
+        if args.schott_agf is None:
+            ap.error("--supplement needs --schott-agf")
+        return supplement_main(args)
+    if args.rii is None:
+        ap.error("the main table needs --rii")
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from surfvar import glass  # noqa: E402
@@ -460,20 +748,7 @@ def main(argv=None) -> int:
     successors = successor_table(read_robb_schott(args.robb), entries) if args.robb else []
 
     # self-check before writing
-    bad = []
-    for e in entries:
-        med = Medium(kind="formula", name=e[0], formula=e[2], coefficients=e[3])
-        nd, vd = glass.nd_vd(med)
-        if e[5] == 0.0 or vd == 0.0:        # a dispersion-free medium: vd is 0 on both sides
-            disp_err = abs(vd - e[5])
-        else:
-            disp_err = abs((nd - 1.0) / vd - (e[4] - 1.0) / e[5])
-        if abs(nd - e[4]) > 2e-5 or (abs(vd - e[5]) > 0.01 and disp_err > 1e-5):
-            bad.append(f"{e[1]} {e[0]}: formula nd {nd:.6f} vd {vd:.3f} vs catalog {e[4]} {e[5]} "
-                       f"(nF-nC differs by {disp_err:.1e})")
-        for wl, n in e[8]:
-            if abs(glass.index_of(med, wl) - n) > 2e-5:
-                bad.append(f"{e[1]} {e[0]}: n({wl}) formula {glass.index_of(med, wl):.6f} vs {n}")
+    bad = [b for e in entries for b in entry_problems(e)]
     if bad:
         print("refusing to write; inconsistent entries:\n  " + "\n  ".join(bad), file=sys.stderr)
         return 1
