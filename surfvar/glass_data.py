@@ -22,9 +22,9 @@ formula (the references publish no rounded catalog values). Self-check at genera
 |nd(formula) - nd| <= 2e-5, tabulated d/e/F/C/g indices to 2e-5, and vd to 0.01 or, where
 the vendor's rounding of its indices allows no better, nF - nC to 1e-5.
 
-Not built in (no exact source was available when the table was made): SCHOTT's obsolete
-lead glasses (BK7, SK16, SK4, K5, KF9, BAK1, BAK5, PSK3, LAKN22, LAFN21, LAK33, LASFN31,
-...) and discontinued N-FK56, N-PSK58. Supply an AGF for those.
+Not in this table: SCHOTT's obsolete lead glasses (BK7, SK16, SK4, K5, KF9, BAK1, BAK5, PSK3,
+LAKN22, LAFN21, LAK33, LASFN31, ...) and discontinued N-FK56, N-PSK58: they are in
+surfvar/glass_data_supplement.py (tools/make_glass_table.py --supplement).
 
 SUCCESSORS: obsolete SCHOTT glass -> its lead-free successor in GLASSES (SCHOTT's naming: 'N-'
 + the name, an inner 'N' dropped), only where the successor's catalog nd/vd lie within

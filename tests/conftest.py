@@ -41,8 +41,9 @@ ALLOWED_SKIPS = [
     (r"pip could not build the example package", 1, "needs network access to build a wheel"),
     (r"regression pins were made on another numerical stack", 1, "pins are stack-specific by design"),
     (r"no OpenBLAS with thread controls", 1, "depends on the BLAS numpy was built with"),
-    (r"optional extra surfvar\[glass\] \(refractiveindex\) not installed", 8,
-     "the README's test command does not install the glass extra (tests/test_glass_sources.py)"),
+    (r"optional extra surfvar\[glass\] \(refractiveindex\) not installed", 9,
+     "the README's test command does not install the glass extra (tests/test_glass_sources.py, "
+     "tests/test_glass_legacy.py)"),
 ]
 
 

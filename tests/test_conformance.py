@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 
 from surfvar import glass, importing, wavefront
-from surfvar.errors import InputError, SurfvarError, UnsupportedFeatureError
+from surfvar.errors import InputError, SurfvarError, TraceError, UnsupportedFeatureError
 from surfvar.importers import codev, zemax
 from surfvar.importers.zemax import write_zmx
 
@@ -40,6 +40,8 @@ LENSES = Path(__file__).resolve().parents[2] / "shared" / "lenses"
 SURFVAR = Path(sys.executable).with_name("surfvar")
 
 OK = "ok"
+#: an outcome "trace: MESSAGE": the file imports, and tracing its on-axis field fails with MESSAGE
+TRACE = "trace: "
 NOT_PRESCRIPTION = "format not recognised"
 
 #: file -> (outcome without options, outcome with glass_fallback="model"); None = the same.
@@ -52,18 +54,17 @@ EXPECTED: dict[str, tuple[str, str | None]] = {
     "kbg0603-optical-design/DoubleGauss.zmx": (OK, None),
     "kbg0603-optical-design/LandScape_Lens_F5.zmx": (OK, None),
     "kbg0603-optical-design/LandScape_Lens_F5_drivatives.zmx": (OK, None),
-    "kbg0603-optical-design/LandScape_Lens_F5_drivatives3_petzvel.zmx": (
-        "glass 'N-PSK58' not found", "solve type 3 (substitute)"),
+    "kbg0603-optical-design/LandScape_Lens_F5_drivatives3_petzvel.zmx": (OK, None),
     "kbg0603-optical-design/MicroscopeObjective_tolerence_ready.zmx": (OK, None),
-    "kbg0603-optical-design/RC_Lens.zmx": ("glass 'N-FK56' not found", "solve type 3 (substitute)"),
+    "kbg0603-optical-design/RC_Lens.zmx": ("trace: chief ray lost for field(s) (0, 0) (clipped at surface 2)", None),
     "kbg0603-optical-design/Relay.zmx": (OK, None),
     "kbg0603-optical-design/Relay_exit_pupilMatched.zmx": (OK, None),
     "kbg0603-optical-design/Relay_exit_pupilMatched_real_Lens.zmx": (OK, None),
-    "kbg0603-optical-design/Space_Application4.ZMX": ("glass 'K5' not found", "solve type 3 (substitute)"),
+    "kbg0603-optical-design/Space_Application4.ZMX": (OK, None),
     "optiland/asphere.seq": (OK, None),
     "optiland/circular_aperture_example_with_aperture.zmx": (OK, None),
     "optiland/circular_aperture_example_without_aperture.zmx": (OK, None),
-    "optiland/complicated_fold_mirrors_setup_v2.zmx": ("glass 'BK7' not found", "placeholder values"),
+    "optiland/complicated_fold_mirrors_setup_v2.zmx": (OK, None),
     "optiland/cooke_triplet.seq": (OK, None),
     "optiland/curved_reflective_grating.zmx": ("TYPE DGRATING", None),
     "optiland/curved_transmission_grating.zmx": ("TYPE DGRATING", None),
@@ -79,26 +80,31 @@ EXPECTED: dict[str, tuple[str, str | None]] = {
     "optiland/telescope_objective.seq": (OK, None),
     "optiland/thorlabs_lj1598l1.zmx": (OK, None),
     "pyzdde/ConcentricSpheres.zmx": (OK, None),
-    "pyzdde/Cooke_40_degree_field.zmx": ("glass 'SK16' not found", "nd 0 / vd 0 on its GLAS line are not glass data"),
-    "pyzdde/Double_Gauss_5_degree field.ZMX": ("glass 'LAF2' not found", "nd 0 / vd 0 on its GLAS line are not glass data"),
-    "pyzdde/Doublet.ZMX": ("glass 'BK7' not found", "nd 0 / vd 0 on its GLAS line are not glass data"),
+    "pyzdde/Cooke_40_degree_field.zmx": (OK, None),
+    "pyzdde/Double_Gauss_5_degree field.ZMX": (OK, None),
+    "pyzdde/Doublet.ZMX": (OK, None),
     "pyzdde/Fiber_Coupling.ZMX": (OK, None),
     "pyzdde/LENS.ZMX": ("ENPD 0: the entrance pupil diameter must be > 0", None),
-    "pyzdde/Tessar_lens_using_vignetting_factors.ZMX": ("glass 'SK4' not found", "nd 0 / vd 0 on its GLAS line are not glass data"),
+    "pyzdde/Tessar_lens_using_vignetting_factors.ZMX": (OK, None),
     "skzemax/e01_new_file_and_quickfocus.zmx": (OK, None),
     "skzemax/e02_SimpleRayTrace.zmx": ("MODE NSC", None),
     "skzemax/e03_open_file_and_optimize.zmx": (OK, None),
-    "skzemax/e07_TiltDecenterAndMFOperand.zmx": ("glass 'SK16' not found", "nd 0 / vd 0 on its GLAS line are not glass data"),
+    "skzemax/e07_TiltDecenterAndMFOperand.zmx": (OK, None),
 }
 
-#: outcome with glass_substitute="successor" where it differs from the default one
-SUCCESSOR_EXPECTED = {
-    "optiland/complicated_fold_mirrors_setup_v2.zmx": OK,          # BK7 -> N-BK7
-    "pyzdde/Cooke_40_degree_field.zmx": OK,                        # SK16 -> N-SK16
-    "pyzdde/Doublet.ZMX": OK,                                      # BK7 -> N-BK7
-    "pyzdde/Tessar_lens_using_vignetting_factors.ZMX": OK,         # SK4, KF9, BAF4 -> N-SK4, N-KF9, N-BAF4
-    "skzemax/e07_TiltDecenterAndMFOperand.zmx": OK,                # SK16 -> N-SK16
-    "kbg0603-optical-design/Space_Application4.ZMX": "glass 'LAK33' not found",   # K5 -> N-K5; LAK33: none
+#: the files refused for a catalog glass before the supplementary glass table (SCHOTT's obsolete
+#: and discontinued glasses, OpticStudio's SCHOTT.AGF of 2008) -> the glasses they use from it.
+#: Each imports by default now, every such glass named in a note with its source.
+LEGACY_GLASS_FILES = {
+    "kbg0603-optical-design/LandScape_Lens_F5_drivatives3_petzvel.zmx": {"N-PSK58", "LASFN31"},
+    "kbg0603-optical-design/RC_Lens.zmx": {"N-FK56"},
+    "kbg0603-optical-design/Space_Application4.ZMX": {"K5", "LAK33", "BAK5", "LAFN21"},
+    "optiland/complicated_fold_mirrors_setup_v2.zmx": {"BK7"},
+    "pyzdde/Cooke_40_degree_field.zmx": {"SK16"},
+    "pyzdde/Double_Gauss_5_degree field.ZMX": {"LAF2", "PSK3"},
+    "pyzdde/Doublet.ZMX": {"BK7"},
+    "pyzdde/Tessar_lens_using_vignetting_factors.ZMX": {"SK4", "BAF4", "KF9"},
+    "skzemax/e07_TiltDecenterAndMFOperand.zmx": {"SK16"},
 }
 
 #: refusals that are UnsupportedFeatureError (a feature surfvar cannot trace); the others are InputError
@@ -150,14 +156,26 @@ def test_every_file_has_an_expected_outcome():
     assert sorted(files - other - set(EXPECTED)) == [], "new files: add them to EXPECTED"
     assert sorted(set(EXPECTED) - files) == [], "files listed in EXPECTED are gone"
     assert len(EXPECTED) == 44 and len(other) == 28
-    # 9 of the 39 .zmx files are refused only because of a catalog glass (11 before SCHOTT's 2025
-    # catalog and MISC N15 were built in); 29 of the 44 import (23 before)
-    assert len([f for f in EXPECTED if f.lower().endswith(".zmx")]) == 39 and len(GLASS_ONLY) == 9
-    assert len([f for f, (a, _) in EXPECTED.items() if a == OK]) == 29
+    # no file is refused for a catalog glass (9 of the 39 .zmx files were before SCHOTT's obsolete
+    # glasses were built in, 11 before SCHOTT's 2025 catalog and MISC N15); 38 of the 44 import
+    # (29 before the obsolete glasses, 23 before the 2025 catalog), 37 of them trace on axis
+    # (RC_Lens.zmx: the chief ray meets the central hole of its annular stop)
+    assert len([f for f in EXPECTED if f.lower().endswith(".zmx")]) == 39 and GLASS_ONLY == []
+    assert len([f for f, (a, _) in EXPECTED.items() if a == OK]) == 37
+    assert [f for f, (a, _) in EXPECTED.items() if a.startswith(TRACE)] == ["kbg0603-optical-design/RC_Lens.zmx"]
+    assert all(EXPECTED[f][0] == OK or EXPECTED[f][0].startswith(TRACE) for f in LEGACY_GLASS_FILES)
 
 
 def _check_outcome(rel: str, expected: str, **opts):
     p = lens(rel)
+    if expected.startswith(TRACE):
+        # imports (nothing dropped), but the on-axis trace is refused with a one-line reason
+        imp = _load(rel, **opts)
+        s = imp.system
+        with pytest.raises(TraceError) as ei:
+            wavefront.trace(s, fields=_field(s), pupil="square:33")
+        assert expected[len(TRACE):] in str(ei.value) and "\n" not in str(ei.value)
+        return imp
     if expected == OK:
         imp = _load(rel, **opts)
         s = imp.system
@@ -194,27 +212,21 @@ def test_file_outcome_with_glass_fallback(rel):
         assert default in out and "--glass-fallback model cannot replace it" in out
 
 
-@pytest.mark.parametrize("rel", sorted(SUCCESSOR_EXPECTED))
-def test_file_outcome_with_the_successor_substitution(rel):
-    """The opt-in glass_substitute="successor" imports the files whose only missing glasses are
-    obsolete SCHOTT glasses with a tabulated successor; every replaced glass is named in the
-    first notes, with both nd/vd pairs and its surfaces."""
-    assert EXPECTED[rel][0] != OK and "not found" in EXPECTED[rel][0]
-    out = _check_outcome(rel, SUCCESSOR_EXPECTED[rel], glass_substitute="successor")
-    if SUCCESSOR_EXPECTED[rel] != OK:
-        return
-    old = EXPECTED[rel][0].split("'")[1]
-    assert out.notes[0].startswith("GLASS SUBSTITUTION:") and f"{old} -> N-{old}" in out.notes[0]
-    lines = [n for n in out.notes if n.startswith("glass substitution: successor:")]
-    assert lines and all("obsolete SCHOTT, nd " in n and "on surface(s) " in n for n in lines)
-    names = {m.name for m in (x.medium for x in out.system.surfaces) if m.kind == "formula"}
-    assert old not in names and f"N-{old}" in names
-
-
-@pytest.mark.parametrize("rel", GLASS_ONLY)
-def test_glass_refusal_mentions_the_fallback_option(rel):
-    msg = _check_outcome(rel, EXPECTED[rel][0])
-    assert "--glass-fallback model" in msg and "--glass-catalog" in msg
+@pytest.mark.parametrize("rel", sorted(LEGACY_GLASS_FILES))
+def test_files_with_legacy_glasses_import_with_a_note_naming_the_source(rel):
+    """The files once refused for an obsolete SCHOTT glass import without options: each such glass is
+    SCHOTT's (the file's GCAT), named once in the notes with its status and source, nothing is
+    substituted, and --glass-substitute successor changes nothing (it is for what no source has)."""
+    imp = _check_outcome(rel, EXPECTED[rel][0])
+    used = {m.name: m for m in (x.medium for x in imp.system.surfaces) if m.kind == "formula"}
+    assert LEGACY_GLASS_FILES[rel] <= set(used)
+    for name in LEGACY_GLASS_FILES[rel]:
+        assert used[name] == glass.catalog_entry(name, "SCHOTT").medium()
+        notes = [n for n in imp.notes if f"glass '{name}': SCHOTT {name} (nd " in n]
+        assert len(notes) == 1 and "is an obsolete SCHOTT glass" in notes[0]
+        assert "SCHOTT.AGF of 2008-02-26" in notes[0]
+    assert not any(n.startswith(("GLASS SUBSTITUTION", "GLASS FALLBACK")) for n in imp.notes)
+    assert _load(rel, glass_substitute="successor").system == imp.system
 
 
 def test_non_prescriptions_are_refused_as_unrecognised():
@@ -564,7 +576,9 @@ def test_seq_round_trip_model_and_trace(rel, tmp_path):
 DOUBLET = "pyzdde/Doublet.ZMX"
 
 
-def _doublet_with_bk7_data(tmp_path, line="GLAS BK7 0 0 1.5168 64.17"):
+def _doublet_with_bk7_data(tmp_path, line="GLAS MYBK7 0 0 1.5168 64.17"):
+    """Doublet.ZMX with its BK7 line replaced by ``line``: a glass no catalog has (MYBK7, an
+    in-house name), with the values the fallback rule is to judge."""
     text, _ = importing.read_text(lens(DOUBLET))
     assert len(re.findall(r"GLAS BK7 0 0 0 0 [0 ]*\n", text)) == 1
     p = tmp_path / "doublet.zmx"
@@ -574,18 +588,20 @@ def _doublet_with_bk7_data(tmp_path, line="GLAS BK7 0 0 1.5168 64.17"):
 
 @pytest.mark.truth("peer programs: optiland's figures with model glasses")
 def test_fallback_reproduces_optiland_doublet(tmp_path):
-    """Doublet.ZMX with the catalog nd/vd of BK7 (1.5168 / 64.17) written on its GLAS line: the
-    model glass is refused by default (the message names the option), accepted with the option
-    (loud note and warning), and the lens then matches optiland, which has BK7 in its catalog."""
+    """Doublet.ZMX with its BK7 renamed MYBK7 (a glass no catalog has) and the catalog nd/vd of BK7
+    (1.5168 / 64.17) written on its GLAS line: the model glass is refused by default (the message
+    names the option), accepted with the option (loud note and warning), and the lens then
+    matches optiland, which has BK7 in its catalog."""
     p = _doublet_with_bk7_data(tmp_path)
-    with pytest.raises(InputError, match=r"Or pass --glass-fallback model .* nd 1\.5168 / vd 64\.17"):
+    with pytest.raises(InputError, match=r"Or pass --glass-fallback model .* nd 1\.5168 / vd 64\.17") as ei:
         zemax.load(p)
-    with pytest.warns(glass.GlassWarning, match="GLASS FALLBACK.*BK7"):
+    assert "--glass-catalog FILE.agf" in str(ei.value)
+    with pytest.warns(glass.GlassWarning, match="GLASS FALLBACK.*MYBK7"):
         imp = zemax.load(p, glass_fallback="model")
-    assert imp.notes[0].startswith("GLASS FALLBACK: 1 catalog glass(es)") and "BK7" in imp.notes[0]
-    assert "glass fallback: BK7 (nd 1.5168, vd 64.17, GLAS line 77) on surface(s) 1" in imp.notes
+    assert imp.notes[0].startswith("GLASS FALLBACK: 1 catalog glass(es)") and "MYBK7" in imp.notes[0]
+    assert "glass fallback: MYBK7 (nd 1.5168, vd 64.17, GLAS line 77) on surface(s) 1" in imp.notes
     s = imp.system
-    assert s.surfaces[1].medium == glass.model_glass(1.5168, 64.17, "BK7")
+    assert s.surfaces[1].medium == glass.model_glass(1.5168, 64.17, "MYBK7")
     assert s.surfaces[2].medium.kind == "formula" and s.surfaces[2].medium.name == "F2"
     r = wavefront.trace(s, fields="0,0", pupil="square:65")
     row = peer_rows()[DOUBLET]
@@ -597,18 +613,18 @@ def test_fallback_reproduces_optiland_doublet(tmp_path):
 
 
 @pytest.mark.parametrize("line,reason", [
-    ("GLAS BK7 0 0 1.5 40", "placeholder values"),
-    ("GLAS BK7 0 0 1.5 4.0E+1 0 0 0", "placeholder values"),
-    ("GLAS BK7 0 0 0 0 0 0", "nd 0 / vd 0 on its GLAS line are not glass data"),
-    ("GLAS BK7 0 0 0.9 64", "are not glass data"),
-    ("GLAS BK7 0 0 3.5 64", "are not glass data"),
-    ("GLAS BK7 0 0 1.5168 0", "are not glass data"),
-    ("GLAS BK7 0 0 1.5168 200", "are not glass data"),
-    ("GLAS BK7 0 0 1.5168 nan", "gives no numeric nd/vd"),
-    ("GLAS BK7 0 0", "gives no numeric nd/vd"),
-    ("GLAS BK7", "gives no numeric nd/vd"),
-    ("GLAS BK7 3 0 1.5168 64.17", "solve type 3 (substitute)"),
-    ("GLAS BK7 0 0 1.62005 36.43", "written for F2 in this file"),
+    ("GLAS MYBK7 0 0 1.5 40", "placeholder values"),
+    ("GLAS MYBK7 0 0 1.5 4.0E+1 0 0 0", "placeholder values"),
+    ("GLAS MYBK7 0 0 0 0 0 0", "nd 0 / vd 0 on its GLAS line are not glass data"),
+    ("GLAS MYBK7 0 0 0.9 64", "are not glass data"),
+    ("GLAS MYBK7 0 0 3.5 64", "are not glass data"),
+    ("GLAS MYBK7 0 0 1.5168 0", "are not glass data"),
+    ("GLAS MYBK7 0 0 1.5168 200", "are not glass data"),
+    ("GLAS MYBK7 0 0 1.5168 nan", "gives no numeric nd/vd"),
+    ("GLAS MYBK7 0 0", "gives no numeric nd/vd"),
+    ("GLAS MYBK7", "gives no numeric nd/vd"),
+    ("GLAS MYBK7 3 0 1.5168 64.17", "solve type 3 (substitute)"),
+    ("GLAS MYBK7 0 0 1.62005 36.43", "written for F2 in this file"),
 ])
 def test_fallback_rule_refuses_unusable_line_values(tmp_path, line, reason):
     p = _doublet_with_bk7_data(tmp_path, line)
@@ -618,7 +634,7 @@ def test_fallback_rule_refuses_unusable_line_values(tmp_path, line, reason):
     with pytest.raises(InputError) as ei:
         zemax.load(p, glass_fallback="model")
     msg = str(ei.value)
-    assert "glass 'BK7' not found" in msg and "--glass-fallback model cannot replace it" in msg and reason in msg
+    assert "glass 'MYBK7' not found" in msg and "--glass-fallback model cannot replace it" in msg and reason in msg
     with pytest.raises(InputError) as e2:               # without the option: says it would not help
         zemax.load(p)
     assert "--glass-fallback model would not help" in str(e2.value) and reason in str(e2.value)
@@ -700,7 +716,7 @@ def test_cli_bad_inputs_one_line_exit_2(tmp_path):
 def test_cli_glass_fallback(tmp_path):
     p = _doublet_with_bk7_data(tmp_path)
     res = _cli("import", p)
-    _assert_one_line_error(res, "glass 'BK7' not found", "--glass-fallback model")
+    _assert_one_line_error(res, "glass 'MYBK7' not found", "--glass-fallback model")
     res = _cli("import", p, "--glass-fallback", "model")
     assert res.returncode == 0, res.stderr
     assert "note: GLASS FALLBACK: 1 catalog glass(es)" in res.stdout and "Warning" not in res.stderr
@@ -761,3 +777,14 @@ SURF 5
     assert s.surfaces[1].medium == s.surfaces[3].medium == glass.model_glass(1.6, 50.0, "OLDGLASS")
     # the model glass is exact at d: nd at 587.5618 nm
     assert float(glass.index_of(s.surfaces[1].medium, np.array([0.5875618]))[0]) == pytest.approx(1.6, abs=1e-12)
+
+
+@pytest.mark.slow
+def test_conformance_doc_is_up_to_date():
+    """docs/conformance.md is what tools/conformance_table.py writes for these files (~20 s)."""
+    if not LENSES.is_dir():
+        pytest.skip(f"{LENSES} not available")
+    tool = Path(__file__).resolve().parents[1] / "tools" / "conformance_table.py"
+    res = subprocess.run([sys.executable, str(tool), "--check", "--lenses", str(LENSES)], capture_output=True,
+                         text=True, timeout=600)
+    assert res.returncode == 0, res.stderr

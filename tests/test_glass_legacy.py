@@ -162,7 +162,8 @@ def test_codev_sequence_with_a_legacy_glass():
     assert any("glass 'SK16_SCHOTT': SCHOTT SK16" in n and "obsolete SCHOTT glass" in n for n in imp.notes)
 
 
-@pytest.mark.skipif(glass.database_info() is None, reason="optional extra surfvar[glass] not installed")
+@pytest.mark.skipif(glass.database_info() is None,
+                    reason="optional extra surfvar[glass] (refractiveindex) not installed")
 def test_supplement_glasses_also_in_the_database_agree_with_it():
     """Where the refractiveindex.info database (CC0) has a SCHOTT page of the same name, it gives
     the same indices as the supplement's OpticStudio data (B270 excepted: the database holds the

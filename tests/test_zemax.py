@@ -182,8 +182,8 @@ def test_inch_file_scaled_to_mm():
 
 def test_tilt_decenter_sample_and_user_agf(old_glass_agf):
     path = lens("skzemax/e07_TiltDecenterAndMFOperand.zmx")
-    with pytest.raises(InputError, match="SK16"):
-        zemax.load(path)                                   # obsolete glass, not built in
+    # SK16 is an obsolete SCHOTT glass, built in with SCHOTT's data; a user catalog comes first
+    assert zemax.load(path).system.surfaces[1].medium.catalog == "SCHOTT"
     r = zemax.load(path, glass_catalogs=[old_glass_agf])
     s = r.system
     assert s.surfaces[1].medium.name == "SK16" and s.surfaces[1].medium.catalog == "OLDSCHOTT"

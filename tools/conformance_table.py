@@ -83,17 +83,22 @@ does not depend on what is installed.
   figures use the file's aiming (`RAIM 0 1`), with which no ray is clipped.
 
 **Glasses.** A `.zmx` file's catalog glasses are searched in its `GCAT` catalogs only, in order
-(as OpticStudio does): a same-named glass of another maker is another glass, so
-`Double_Gauss_5_degree field.ZMX` (GCAT SCHOTT) is refused for SCHOTT's obsolete LAF2 instead of
-silently taking HOYA's LAF2 (`--glass-substitute other-catalog` takes it, reported). SCHOTT's
-2025 catalog (N-LASF55, SF3, RealView 1.9 lightweight, ...) and Zemax's MISC `N15` (n = 1.5) are
-built in. The opt-in `--glass-substitute successor` replaces an obsolete SCHOTT glass by its
-lead-free successor from a table with its source (Robb & Mercado 1983 for the old glasses'
-nd / vd; successors within 5e-4 / 0.8 %): it imports 5 of the 9 files still refused for a glass
-(Doublet, Cooke_40, Tessar, e07, complicated_fold), each replacement named in the first notes with
-both nd / vd pairs. Still refused: `LandScape_Lens_F5_drivatives3_petzvel.zmx` (N-PSK58, LASFN31:
-no data in any source), `RC_Lens.zmx` (N-FK56), `Space_Application4.ZMX` (LAK33, LAFN21: no 1980
-data; BAK5: no successor), `Double_Gauss_5_degree field.ZMX` (LAF2: SCHOTT's is in no source).
+(as OpticStudio does): a same-named glass of another maker is another glass, so HOYA's TAF1 in a
+file listing SCHOTT is refused (`--glass-substitute other-catalog` takes it, reported). Built in:
+the makers' current catalogs, SCHOTT's 2025 catalog (N-LASF55, SF3, RealView 1.9 lightweight, ...),
+Zemax's MISC `N15` (n = 1.5), and a supplement (`surfvar/glass_data_supplement.py`, sources in its
+header): the 206 SCHOTT glasses of OpticStudio's `SCHOTT.AGF` of 2008-02-26 that SCHOTT's current
+catalogs lack, i.e. its obsolete lead and arsenic glasses (BK7, SK16, SK4, KF9, BAF4, LAF2, PSK3,
+K5, LAK33, LAFN21, BAK5, LASFN31, ...), the discontinued N-FK56 and N-PSK58, and B270, in catalog
+SCHOTT; and the makers' precision-moulding glasses (OHARA L-, HOYA M-, CDGM D-, SUMITA K-P / K-V,
+HIKARI Q-). Every supplement glass a file uses is named in the import notes with its status and
+source. The 9 files refused for a glass before the supplement import so (29 of 44 imported before,
+38 now). Their obsolete glasses are SCHOTT's own data, so the opt-in `--glass-substitute successor`
+(an obsolete SCHOTT glass replaced by its lead-free successor, from a table with its source: Robb &
+Mercado 1983 for the old nd / vd) changes none of the files; it stays for an obsolete glass that no
+source has (LASF9, PK51, ...). `RC_Lens.zmx` imports, but its chief rays pass through the central
+hole (r < 21 mm) of its stop, the annular primary mirror: surfvar refuses to trace a field whose
+chief ray is clipped (both peers report approximated figures for this file).
 
 **The glass fallback rule.** A catalog glass that is in none of the catalogs searched is refused
 unless the caller opts in with `glass_fallback="model"`. Then the nd/vd written on its Zemax
@@ -103,8 +108,9 @@ kbg0603 files N-LASF55, N-FK56, K5 ... all carry N-BK7's 1.5168/64.17 or N-F2's 
 values), `1 < nd <= 3` and `10 <= vd <= 120` (real glasses and crystals), not OpticStudio's
 placeholder pair 1.5 / 40, and not written for a differently named glass in the same file. Every
 substituted glass is named in the first note of `Imported.notes` ("GLASS FALLBACK: ...") and a
-`GlassWarning` is issued. On these files the rule rescues **none** of the 9 files refused for a
-glass: their `GLAS` lines hold 0 / 0 (old Zemax), the 1.5 / 40 placeholder, or solve-3 leftovers.
+`GlassWarning` is issued. On these files the rule rescued **none** of the 9 files that were refused
+for a glass before the supplement: their `GLAS` lines hold 0 / 0 (old Zemax), the 1.5 / 40
+placeholder, or solve-3 leftovers.
 CODE V files name catalog glasses without nd/vd, so the option has nothing to substitute there.
 
 **Refused on purpose.** `TYPE DGRATING` (3 optiland files): the sign convention of the
@@ -188,7 +194,7 @@ def build(lenses: Path) -> str:
     peers = _peer_rows(lenses)
     files = sorted(p for p in lenses.rglob("*") if p.is_file() and p.suffix.lower() in (".zmx", ".seq"))
     out = [INTRO]
-    n_ok = n_ref = n_sub = 0
+    n_ok = n_ref = n_sub = n_trace = 0
     by_folder: dict[str, list[Path]] = {}
     for p in files:
         by_folder.setdefault(p.relative_to(lenses).parts[0], []).append(p)
@@ -208,6 +214,7 @@ def build(lenses: Path) -> str:
                 n_sub += 1
                 res = res_su
                 su += " (figures with the successors)"
+            n_trace += status.startswith("imported; trace refused")
             if res is not None:
                 n_ok += status == "ok"
                 n_ref += status != "ok"
@@ -217,14 +224,15 @@ def build(lenses: Path) -> str:
                 rms = _g(f.rms, 4) + (f" ({lost} of {f.valid.size} rays lost)" if lost else "")
                 nums = (_g(r.efl, 9), rms, _g(f.pv, 4))
             else:
-                n_ref += 1
+                n_ref += not status.startswith("imported; trace refused")
                 nums = ("", "", "")
             pc = peers.get(rel)
             peer = "" if pc is None else f"r: {_peer_cell(pc[0])}<br>o: {_peer_cell(pc[1])} ({pc[2]})"
             out.append(f"| `{p.name}` | {status} | {fb} | {su} | "
                        f"{nums[0]} | {nums[1]} | {nums[2]} | {peer} |")
-    out.append(f"\n{len(files)} prescriptions: {n_ok} imported and traced, {n_ref} refused; {n_sub} of the "
-               "refused import with `--glass-substitute successor`.\n")
+    sub = f"; {n_sub} of the refused import with `--glass-substitute successor`" if n_sub else ""
+    out.append(f"\n{len(files)} prescriptions: {n_ok} imported and traced, {n_trace} imported but not traced "
+               f"on axis, {n_ref} refused{sub}.\n")
     return "\n".join(out)
 
 

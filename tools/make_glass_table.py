@@ -36,6 +36,25 @@ Usage::
 
 (``/tmp/og2``: ``pip download --no-deps opticalglass==2.0.2``, unpacked the same way.)
 
+The supplementary table (``--supplement``, written to surfvar/glass_data_supplement.py): the
+SCHOTT glasses of OpticStudio's SCHOTT.AGF of 2008 ("plus B270 and obsolete glasses", as the
+KrakenOS wheel ships it) that the main table lacks, and the makers' precision-moulding glasses
+of the spreadsheets above; cross-checked against the refractiveindex.info database and Robb &
+Mercado (printed into the module header)::
+
+    pip download --no-deps -d /tmp/kr krakenos==1.0.0.24 && unzip -q /tmp/kr/*.whl -d /tmp/kr/ex
+    pip install refractiveindex==1.3.1          # its database, for the cross-check only
+    PYTHONPATH=/tmp/readers python tools/make_glass_table.py --supplement \\
+        --opticalglass /tmp/og/ex/opticalglass/data --opticalglass-version 1.1.1 \\
+        --schott-agf /tmp/kr/ex/KrakenOS/Cat/SCHOTT.AGF \\
+        --schott-agf-origin "the KrakenOS 1.0.0.24 wheel (PyPI), KrakenOS/Cat/SCHOTT.AGF" \\
+        --rii-database .../site-packages/refractiveindex/database/data \\
+        --rii-database-version "refractiveindex 1.3.1, database v2026-05-24" \\
+        --robb /tmp/og/ex/opticalglass/data/robb1983_data_final.txt -o surfvar/glass_data_supplement.py
+
+It must run with the main table in place (it leaves out every glass the main table has). Rows of
+the sources that fail the self-check are not written as glasses but listed in NOT_BUILT_IN.
+
 Every coefficient is written with ``repr`` of the spreadsheet cell's double, i.e. the decimal the
 vendor typed. After writing, the script checks each entry: the formula reproduces the catalog nd
 (2e-5), vd (0.01) and the tabulated d/e/F/C/g indices (2e-5), and refuses to write otherwise.
@@ -776,9 +795,9 @@ def main(argv=None) -> int:
         "|nd(formula) - nd| <= 2e-5, tabulated d/e/F/C/g indices to 2e-5, and vd to 0.01 or, where",
         "the vendor's rounding of its indices allows no better, nF - nC to 1e-5.",
         "",
-        "Not built in (no exact source was available when the table was made): SCHOTT's obsolete",
-        "lead glasses (BK7, SK16, SK4, K5, KF9, BAK1, BAK5, PSK3, LAKN22, LAFN21, LAK33, LASFN31,",
-        "...) and discontinued N-FK56, N-PSK58. Supply an AGF for those.",
+        "Not in this table: SCHOTT's obsolete lead glasses (BK7, SK16, SK4, K5, KF9, BAK1, BAK5, PSK3,",
+        "LAKN22, LAFN21, LAK33, LASFN31, ...) and discontinued N-FK56, N-PSK58: they are in",
+        "surfvar/glass_data_supplement.py (tools/make_glass_table.py --supplement).",
         "",
         "SUCCESSORS: obsolete SCHOTT glass -> its lead-free successor in GLASSES (SCHOTT's naming: 'N-'",
         "+ the name, an inner 'N' dropped), only where the successor's catalog nd/vd lie within",

@@ -5,9 +5,10 @@ private-catalog glasses (an index table, or one index for a single ``PWL`` wavel
 fictitious codes ``nnn.vvv``, six-digit codes and the ``nd:vd`` form some exporters write are
 model glasses; anything else is a catalog name (``NBK7_SCHOTT``) looked up through
 :func:`surfvar.glass.lookup` with the user's catalogs. A sequence gives no nd/vd for a catalog
-glass, so an unknown one is refused even with ``glass_fallback="model"``; with the opt-in
-``glass_substitute="successor"`` an obsolete SCHOTT glass (``BK7_SCHOTT``, ``SK16``) becomes SCHOTT's
-tabulated lead-free successor, and with ``"other-catalog"`` a glass of that name from any catalog
+glass, so an unknown one is refused even with ``glass_fallback="model"``. SCHOTT's obsolete glasses
+(``BK7_SCHOTT``, ``SK16``) are built in with SCHOTT's data, each noted with its source; with the
+opt-in ``glass_substitute="successor"`` an obsolete SCHOTT glass no source has (``LASF9_SCHOTT``)
+becomes SCHOTT's tabulated lead-free successor, and with ``"other-catalog"`` a glass of that name from any catalog
 (the optional database included) is taken; both are reported in the first notes.
 """
 from __future__ import annotations

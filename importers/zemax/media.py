@@ -7,8 +7,9 @@ model glasses are built from nd/vd; pickups follow their source surface. A catal
 none of the file's catalogs is refused, naming the glass and the options, unless the caller opted
 in to a substitution:
 
-* ``glass_substitute="successor"``: an obsolete SCHOTT glass becomes SCHOTT's lead-free
-  successor from :func:`surfvar.glass.successor` (only if the file lists SCHOTT or no catalog);
+* ``glass_substitute="successor"``: an obsolete SCHOTT glass that no source has (most are built
+  in with SCHOTT's data, each noted with its source) becomes SCHOTT's lead-free successor from
+  :func:`surfvar.glass.successor` (only if the file lists SCHOTT or no catalog);
 * ``glass_substitute="other-catalog"``: a glass of that name from a catalog the file does not
   list (another maker's glass: its indices may differ);
 * ``glass_fallback="model"``: the nd/vd on its GLAS line, if they pass the rule of

@@ -32,7 +32,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 GLASS_FALLBACK_HELP = ("none (default): refuse a catalog glass surfvar does not know; model: use the nd/vd written "
                        "on a Zemax GLAS line as a model glass (noted on stderr)")
 GLASS_SUBSTITUTE_HELP = ("none (default): refuse a catalog glass the file's catalogs lack; successor: an obsolete "
-                         "SCHOTT glass becomes SCHOTT's lead-free successor (BK7 -> N-BK7); other-catalog: a glass "
+                         "SCHOTT glass no source has becomes SCHOTT's lead-free successor (LASF9 -> N-LASF9); other-catalog: a glass "
                          "of that name from another catalog; both: 'successor,other-catalog' (noted on stderr)")
 
 
