@@ -32,6 +32,9 @@ Kinds (the YAML ``kind`` string, keys, defaults):
 ``sum``             ``base`` (a shape dict), ``parts`` [[]] (shape dicts): sag = base + sum(parts)
 ``paraxial``        ``focal_length`` (mm, non-zero), ``opd_mode`` [1]: an ideal thin lens on the plane
                     z = 0 (Zemax PARAXIAL); the tracer bends rays by it, the shape is a plane
+``grid_sag``        ``base`` (a shape dict), ``grid`` ({x, y, z [, zx, zy, zxy]}: a
+                    :class:`surfvar.shop.grid.SurfaceMap`): sag = base + bicubic interpolant of the
+                    grid (Zemax GRID_SAG, CODE V INT deformation); NaN off the grid
 ==================  ===========================================================================
 
 Numbers in dicts may be ints, floats or numeric strings (PyYAML reads ``1e-3`` without a dot as
@@ -48,10 +51,11 @@ import numpy as np
 
 from . import zernike as _zk
 from .errors import InputError
+from .shop.grid import SurfaceMap
 
 __all__ = [
     "Shape", "Plane", "Sphere", "Conic", "EvenAsphere", "OddAsphere", "XYPolynomial",
-    "ZernikeSag", "Toroidal", "SumShape", "ParaxialLens", "PARAXIAL_OPD_MODES", "SHAPE_KINDS",
+    "ZernikeSag", "Toroidal", "SumShape", "ParaxialLens", "GridSagShape", "PARAXIAL_OPD_MODES", "SHAPE_KINDS",
     "shape_from_dict", "xy_index", "xy_exponents",
 ]
 
@@ -1015,13 +1019,86 @@ def _iadd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------
+# grid sag (Zemax GRID_SAG, CODE V INT deformation)
+# ----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class GridSagShape(Shape):
+    """A base shape plus a sag grid: ``z = base.sag(x, y) + g(x, y)``.
+
+    ``g`` is the bicubic Hermite interpolant of ``grid`` (:class:`surfvar.shop.grid.SurfaceMap`,
+    in this surface's local frame), the interpolation of OpticStudio's Grid Sag surface: per grid
+    cell the bicubic matching z, dz/dx, dz/dy and d2z/dxdy at the four corners, with the grid's
+    own derivatives when it has them (a Grid Sag file's columns) and finite-difference estimates
+    when not (a file whose derivative columns are all 0, a CODE V INT grid). The gradient is the
+    interpolant's own (analytic), so rays see a C1 surface. Outside the grid, and in a cell with
+    a corner without data, sag and gradient are NaN: the tracer counts such rays as missed.
+
+    Zemax's GRID_SAG base is a plane, sphere, conic or even asphere; CODE V attaches an INT
+    deformation to any surface, so ``base`` may be any non-grid shape here.
+    """
+
+    kind: ClassVar[str] = "grid_sag"
+    _FIELDS: ClassVar[tuple] = (("base", "shape", _REQUIRED), ("grid", "grid", _REQUIRED))
+    base: Shape
+    grid: SurfaceMap
+
+    def __post_init__(self):
+        if not isinstance(self.base, Shape):
+            raise InputError(f"'base' must be a Shape, got {type(self.base).__name__}")
+        if isinstance(self.base, GridSagShape):
+            raise InputError("'base' of a grid_sag shape cannot itself be a grid_sag shape")
+        if isinstance(self.grid, dict):
+            _setf(self, "grid", SurfaceMap.from_dict(self.grid))
+        if not isinstance(self.grid, SurfaceMap):
+            raise InputError(f"'grid' must be a SurfaceMap, got {type(self.grid).__name__}")
+
+    def _eval(self, x, y, grad):
+        z, zx, zy = self.base._eval(x, y, grad)
+        g = self.grid.evaluate(x, y, gradient=grad)
+        if grad:
+            gz, gx, gy = g
+            return _iadd(z, gz), _iadd(zx, gx), _iadd(zy, gy)
+        return _iadd(z, g), None, None
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "base": self.base.to_dict(), "grid": self.grid.to_dict()}
+
+    @classmethod
+    def _from_params(cls, d: dict, where: str) -> "Shape":
+        unknown = sorted(str(k) for k in d if k not in ("kind", "base", "grid"))
+        if unknown:
+            raise InputError(f"{_pre(where)}grid_sag shape: unknown key(s) {', '.join(map(repr, unknown))}"
+                             " (expected: base, grid)")
+        for k in ("base", "grid"):
+            if k not in d:
+                raise InputError(f"{_pre(where)}grid_sag shape: missing required key '{k}'")
+        base = shape_from_dict(d["base"], _join(where, "base"))
+        grid = d["grid"]
+        if not isinstance(grid, SurfaceMap):
+            grid = SurfaceMap.from_dict(grid, _join(where, "grid"))
+        try:
+            return cls(base, grid)
+        except InputError as e:
+            raise InputError(f"{_pre(where)}grid_sag shape: {e}") from None
+
+    @property
+    def base_curvature(self) -> float:
+        return self.base.base_curvature
+
+    @property
+    def base_conic(self) -> float:
+        return self.base.base_conic
+
+
+# ----------------------------------------------------------------------------------------------
 # registry and parsing
 # ----------------------------------------------------------------------------------------------
 
 #: kind string -> shape class
 SHAPE_KINDS: dict[str, type[Shape]] = {
     cls.kind: cls for cls in (Plane, Sphere, Conic, EvenAsphere, OddAsphere, XYPolynomial,
-                              ZernikeSag, Toroidal, SumShape, ParaxialLens)
+                              ZernikeSag, Toroidal, SumShape, ParaxialLens, GridSagShape)
 }
 
 

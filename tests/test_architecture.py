@@ -58,6 +58,11 @@ LAYER_OF = {
     "surfvar.importing": "model",
     "surfvar.registry": "model",
     "surfvar.samples": "model",
+    # shop formats: the grid model and the Grid Sag / CODE V INT / CSV readers and writers are
+    # model-layer I/O (the shapes and the importers use them); reading a run directory's bands
+    # needs the error surfaces of the analysis
+    "surfvar.shop.*": "model",
+    "surfvar.shop.run_maps": "analysis",
     "surfvar.sample_systems.*": "model",     # data only (inside a built wheel)
     # the plugin contract (bases, solvers, the error surface): documented as the only surfvar
     # module a plugin imports (docs/plugins.md)

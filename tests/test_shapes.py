@@ -11,9 +11,10 @@ import yaml
 
 from surfvar.errors import InputError
 from surfvar.shapes import (
-    SHAPE_KINDS, Conic, EvenAsphere, OddAsphere, ParaxialLens, Plane, Shape, Sphere, SumShape, Toroidal,
-    XYPolynomial, ZernikeSag, shape_from_dict, xy_exponents, xy_index,
+    SHAPE_KINDS, Conic, EvenAsphere, GridSagShape, OddAsphere, ParaxialLens, Plane, Shape, Sphere, SumShape,
+    Toroidal, XYPolynomial, ZernikeSag, shape_from_dict, xy_exponents, xy_index,
 )
+from surfvar.shop.grid import sample_shape
 
 RNG = np.random.default_rng(20240601)
 
@@ -60,6 +61,12 @@ SHAPES = {
                             XYPolynomial(curvature=0.0, norm_radius=30.0,
                                          coefficients=_xy_coeffs(20, 1e-4)))), 30.0),
     "paraxial": (ParaxialLens(focal_length=75.0, opd_mode=2), 30.0),
+    # a smooth departure sampled with its derivatives on a grid wider than the test disk
+    "grid_sag": (GridSagShape(base=EvenAsphere(curvature=1 / 120, conic=-0.4, coefficients=(0.0, 2e-7)),
+                              grid=sample_shape(ZernikeSag(curvature=0.0, norm_radius=30.0,
+                                                           coefficients=tuple(RNG.normal(size=15) * 1e-4)),
+                                                np.linspace(-31.0, 31.0, 63), np.linspace(-32.0, 32.0, 65))),
+                 30.0),
 }
 
 
@@ -382,7 +389,7 @@ def test_to_dict_round_trip(name):
 @pytest.mark.truth("round trip: every shape kind through its dict")
 def test_every_kind_is_registered_and_round_trips():
     assert set(SHAPE_KINDS) == {"plane", "sphere", "conic", "even_asphere", "odd_asphere",
-                                "xy_polynomial", "zernike_sag", "toroidal", "sum", "paraxial"}
+                                "xy_polynomial", "zernike_sag", "toroidal", "sum", "paraxial", "grid_sag"}
     covered = {s.kind for s, _ in SHAPES.values()}
     assert covered == set(SHAPE_KINDS)
     for kind, cls in SHAPE_KINDS.items():
