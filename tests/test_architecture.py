@@ -63,6 +63,7 @@ LAYER_OF = {
     # needs the error surfaces of the analysis
     "surfvar.shop.*": "model",
     "surfvar.shop.run_maps": "analysis",
+    "surfvar.shop.export": "analysis",
     "surfvar.sample_systems.*": "model",     # data only (inside a built wheel)
     # the plugin contract (bases, solvers, the error surface): documented as the only surfvar
     # module a plugin imports (docs/plugins.md)
@@ -119,6 +120,12 @@ ALLOWED = {
         "layer", "surfvar compare re-traces OpticStudio analysis exports (wavefront maps, Zernike "
                  "listings); their readers live with the Zemax importers, and the importer registry "
                  "has no kind for analysis listings (it yields systems and ray tables)"),
+    ("surfvar.shop.export", "surfvar.importers.zemax.writer"): (
+        "layer", "surfvar export writes the prescription with the worst error attached as a .zmx; the "
+                 "writer lives with its reader in the Zemax importer and the registry has no writer kind"),
+    ("surfvar.shop.export", "surfvar.importers.codev.writer"): (
+        "layer", "surfvar export writes the prescription with the worst error attached as a CODE V .seq; "
+                 "the writer lives with its reader in the CODE V importer and the registry has no writer kind"),
     ("surfvar.compare", "surfvar.importers.zemax_raytrace"): (
         "layer", "surfvar compare needs the whole Ray Trace Data export (lens file for the convention, "
                  "the path-length column), not just the RayTable the registered importer returns"),

@@ -586,7 +586,7 @@ def test_zernike_fringe_and_xpolynom_read(tmp_path):
     ("TYPE FOOBAR\nDISZ 5", "surface 1: unknown surface TYPE 'FOOBAR'"),
     ("TYPE BINARY_2\nDISZ 5", "surface 1: TYPE BINARY_2"),
     ("TYPE QED_TYPE\nDISZ 5", "surface 1: TYPE QED_TYPE"),
-    ("TYPE GRID_SAG\nDISZ 5", "surface 1: TYPE GRID_SAG"),
+    ("TYPE GRIDPHAS\nDISZ 5", "surface 1: TYPE GRIDPHAS"),
     ("TYPE BICONICX\nDISZ 5", "surface 1: TYPE BICONICX"),
     ("TYPE STANDARD\nXDAT 3 0.1\nDISZ 5", "surface 1: XDAT 3 = 0.1 has no meaning"),
     ("TYPE TOROIDAL\nCURV 0.1\nXDAT 1 3\nXDAT 2 10\nXDAT 4 0.01\nDISZ 5", "TOROIDAL with Zernike terms"),

@@ -186,6 +186,8 @@ class Converter:
                                     dx=ap.dx * scale, dy=ap.dy * scale, obscuration=obs, hole=hole))
         if sd is None and s.edge is not None:
             sd = s.edge * scale
+        if s.int_file is not None:
+            shape = self._int_deformation(i, s, shape, sd, aps)
         # decentres
         dec, after, ret = None, "none", None
         if s.dec or s.dec_type != "basic":
@@ -222,6 +224,55 @@ class Converter:
         return Surface(shape=shape, thickness=thickness, medium=medium, mirror=s.mirror,
                        semi_diameter=sd, apertures=tuple(aps), decenter=dec, after=after,
                        return_to=ret, label=s.label)
+
+    def _int_deformation(self, i: int, s: SurfaceRecord, shape, semi, apertures):
+        """The surface's shape plus the INT grid of ``s.int_file`` (a grid_sag shape).
+
+        The INT file has no lateral scale: its ``! surfvar extent_mm:`` comment places it when
+        present (surfvar's writer adds it); otherwise the grid is assumed to span the square
+        circumscribing the clear aperture (the first circular clear aperture, with its decentre,
+        else the semi-diameter about the vertex), the larger grid side over the aperture diameter
+        with equal spacing in x and y -- an assumption, reported in the notes.
+        """
+        from pathlib import Path
+
+        from surfvar.shapes import GridSagShape
+        from surfvar.shop.codev_int import read_int
+        from surfvar.shop.gridsag import locate_file
+
+        src = self.lens.source
+        name, line = s.int_file
+        folder = Path(src).parent
+        path = locate_file(name, folder)
+        if path is None:
+            raise InputError(f"{src}:{line}: surface {i}: INT file {name!r} not found (looked in {folder})")
+        try:
+            grid = read_int(path)
+            how = "placed by its surfvar extent comment"
+        except InputError as exc:
+            if "no lateral scale" not in str(exc):
+                raise InputError(f"{src}:{line}: surface {i}: INT file: {exc}") from None
+            clear = [a for a in apertures if a.kind == "circular" and not a.obscuration and math.isfinite(a.r_max)]
+            if clear:
+                r, cx, cy = clear[0].r_max, clear[0].dx, clear[0].dy
+            elif semi:
+                r, cx, cy = semi, 0.0, 0.0
+            else:
+                raise InputError(f"{src}:{line}: surface {i}: INT file {path.name} has no lateral scale and the surface "
+                                 "has no clear aperture (CIR) to scale it to") from None
+            probe = read_int(path, extent=(-1.0, 1.0, -1.0, 1.0))
+            h = 2.0 * r / (max(probe.nx, probe.ny) - 1)
+            ex = 0.5 * h * (probe.nx - 1)
+            ey = 0.5 * h * (probe.ny - 1)
+            grid = read_int(path, extent=(cx - ex, cx + ex, cy - ey, cy + ey))
+            how = (f"ASSUMED to span the clear aperture (radius {r:g} mm about ({cx:g}, {cy:g}) mm; the INT file "
+                   "has no lateral scale)")
+        if grid.meta.get("interpolation_flag"):
+            self.lens.notes.append(f"surface {i}: INT {grid.meta['interpolation_flag']}")
+        self.lens.notes.append(f"surface {i}: INT deformation {path.name}, {grid.nx} x {grid.ny} grid, x "
+                               f"{grid.x[0]:g}..{grid.x[-1]:g} mm, y {grid.y[0]:g}..{grid.y[-1]:g} mm, {how}; bicubic "
+                               "interpolation with estimated derivatives")
+        return GridSagShape(shape, grid)
 
     def _shape(self, i: int, s: SurfaceRecord, scale: float, where: str):
         c = s.curvature / scale

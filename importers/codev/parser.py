@@ -73,7 +73,6 @@ _REFUSED = {
     "GRS": "gratings are not supported",
     "GRX": "gratings are not supported",
     "GRY": "gratings are not supported",
-    "INT": "interferogram surface deformations are not supported",
     "NPS": "non-sequential surfaces are not supported",
     "NSS": "non-sequential surfaces are not supported",
     "ARR": "lens arrays are not supported",
@@ -541,6 +540,12 @@ class Parser:
             s.mirror = False
         else:
             self.refuse(cmd, f"ray mode {rest[0].text} is not supported (only REFL and REFR)", s)
+
+    def sd_INT(self, cmd, s, quals, rest):
+        """``INT [Sk] 'file'``: an INT grid file deforming the surface (read by the converter)."""
+        if len(rest) != 1:
+            self.bad(cmd, "expected INT [Sk] 'file' (the INT grid file deforming the surface)", s)
+        s.int_file = (rest[0].text, cmd.line)
 
     def sd_SLB(self, cmd, s, quals, rest):
         s.label = " ".join(t.text for t in rest)

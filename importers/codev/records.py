@@ -59,6 +59,7 @@ class SurfaceRecord:
     dec_type: str = "basic"
     ret: "SurfaceRecord | None" = None
     ret_line: int = 0
+    int_file: tuple | None = None   # (file name, line) of an INT deformation
 
     @property
     def curvature(self) -> float:

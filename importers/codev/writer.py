@@ -20,7 +20,7 @@ from .codes import FICT_RE, decode_fictitious, fictitious_code, um_to_nm_text
 from .tables import (ASP_LETTERS, DECENTRE, SPS_CONIC_C, XYP_FIRST_C, ZERNIKE_FIRST_C, ZERNIKE_ORDERING,
                      ZERNIKE_RADIUS_C, ZFR_LAST_C)
 
-__all__ = ["write_seq", "save_seq"]
+__all__ = ["write_seq", "save_seq", "int_file_names"]
 
 
 def _f(v: float) -> str:
@@ -61,7 +61,14 @@ class _WSurf:
     is_main: bool = False
 
 
-def write_seq(system: OpticalSystem, title: str | None = None) -> str:
+def int_file_names(system: OpticalSystem, stem: str = "surface") -> dict[int, str]:
+    """Surface index -> the INT file name :func:`save_seq` gives each grid-deformed surface
+    (``<stem>_S<index>.int``)."""
+    return {i: f"{stem}_S{i}.int" for i, s in enumerate(system.surfaces)
+            if s.coordinate_break is None and s.shape.kind == "grid_sag"}
+
+
+def write_seq(system: OpticalSystem, title: str | None = None, int_files: dict[int, str] | None = None) -> str:
     """Write ``system`` as a CODE V sequence file (text).
 
     The output uses curvature mode (``RDM N``), ``DIM M``, wavelengths in nm, and ``repr`` floats;
@@ -70,11 +77,17 @@ def write_seq(system: OpticalSystem, title: str | None = None) -> str:
     converted (coordinate breaks, order-1 transforms, catalog-free formula glasses) and those
     refused.
 
+    A grid-deformed surface (shape ``grid_sag``) is written as its base shape plus an
+    ``INT 'file'`` line naming its CODE V INT grid (``int_files``, default
+    :func:`int_file_names`); :func:`save_seq` writes those files beside the sequence.
+
     Parameters
     ----------
     system : OpticalSystem
     title : str, optional
         Overrides ``system.name`` for the ``TIT`` line.
+    int_files : dict, optional
+        Surface index -> INT file name of each grid_sag surface.
 
     Raises
     ------
@@ -139,6 +152,7 @@ def write_seq(system: OpticalSystem, title: str | None = None) -> str:
             lines.append(f"  {_q(nm)} " + " ".join(_f(n) for n in idx))
         lines.append("END")
 
+    int_files = int_file_names(system) if int_files is None else int_files
     new_index = {ws.origin: k for k, ws in enumerate(wsurfs) if ws.is_main}
     last = len(wsurfs) - 1
     for k, ws in enumerate(wsurfs):
@@ -151,7 +165,7 @@ def write_seq(system: OpticalSystem, title: str | None = None) -> str:
             raise UnsupportedFeatureError(f"surface {ws.origin}: infinite thickness")
         else:
             ttxt = _f(t)
-        c = 0.0 if s is None else s.shape.to_dict().get("curvature", 0.0)
+        c = 0.0 if s is None else _plain_shape(s.shape).to_dict().get("curvature", 0.0)
         head = f"{cmd} {_f(c)} {ttxt}"
         if s is not None and s.mirror:
             head += " REFL"
@@ -164,7 +178,11 @@ def write_seq(system: OpticalSystem, title: str | None = None) -> str:
                 lines.append("  STO")
             if s.label:
                 lines.append(f"  SLB {_q(s.label)}")
-            lines += ["  " + x for x in _shape_lines(s.shape, i)]
+            lines += ["  " + x for x in _shape_lines(_plain_shape(s.shape), i)]
+            if s.shape.kind == "grid_sag":
+                if i not in int_files:
+                    raise InputError(f"surface {i}: no INT file name given for its grid deformation")
+                lines.append(f"  INT {_q(int_files[i])}")
             lines += ["  " + x for x in _aperture_lines(s, i)]
         if ws.dec is not None:
             lines += ["  " + x for x in _decenter_lines(ws.dec, ws.dec_type)]
@@ -177,11 +195,28 @@ def write_seq(system: OpticalSystem, title: str | None = None) -> str:
 
 
 
-def save_seq(system: OpticalSystem, path) -> None:
-    """Write ``system`` to ``path`` as a CODE V sequence file (see :func:`write_seq`)."""
-    from surfvar.native import atomic_write_text
+def _plain_shape(shape):
+    """The shape CODE V's surface carries: a grid_sag shape's base (its grid is the INT file)."""
+    return shape.base if shape.kind == "grid_sag" else shape
 
-    text = write_seq(system)
+
+def save_seq(system: OpticalSystem, path, int_comments=()) -> None:
+    """Write ``system`` to ``path`` as a CODE V sequence file (see :func:`write_seq`), and the
+    INT grid of each grid_sag surface beside it (``<stem>_S<index>.int``, SUR at the primary
+    wavelength, with the ``! surfvar extent_mm:`` comment that places it; ``int_comments`` are
+    added as ``!`` lines)."""
+    from pathlib import Path
+
+    from surfvar.native import atomic_write_text
+    from surfvar.shop.codev_int import write_int
+
+    names = int_file_names(system, Path(path).stem)
+    text = write_seq(system, int_files=names)
+    for i, name in names.items():
+        s = system.surfaces[i]
+        write_int(Path(path).parent / name, s.shape.grid, system.wavelength,
+                  title=f"{system.name} surface {i} {s.label}".strip(),
+                  comments=[f"surface {i} {s.label}".rstrip() + f" of {system.name}", *int_comments])
     try:
         atomic_write_text(path, text)
     except OSError as exc:

@@ -23,7 +23,8 @@ from . import markers
 from .diagnostics import Log
 from .media import Media
 from .records import Header, SurfaceRecord, ZmxFile
-from .tables import (COORDBRK_PARMS, EVENASPH_TERMS, EXTRAPOLATE_PARM, ODDASPHE_TERMS, PARAXIAL_PARMS, RADIAL_PARM,
+from .tables import (COORDBRK_PARMS, EVENASPH_TERMS, EXTRAPOLATE_PARM, GRIDSAG_TYPE, ODDASPHE_TERMS, PARAXIAL_PARMS,
+                     RADIAL_PARM,
                      REFUSED_TYPES, ROTATION_RADIUS_PARM, TILTSURF_PARMS, TOROIDAL_TERMS, XDAT_FIRST_TERM,
                      XDAT_NORM_RADIUS, XDAT_TERMS, XPOLYNOM_TERMS, ZERNIKE_ASPHERE_TERMS, ZERNIKE_DECENTER_PARMS,
                      ZERNIKE_TERMS, ZERNIKE_TYPE)
@@ -182,6 +183,38 @@ def _zernike(b: _Slots) -> dict:
             "norm_radius": b.norm_radius(), "coefficients": coefs, "ordering": ordering,
             "decenter": [b.parm.get(dx, 0.0) * b.s, b.parm.get(dy, 0.0) * b.s],
             "extrapolate": b.parm.get(EXTRAPOLATE_PARM, 0.0) != 0.0}
+
+
+@_surface_type(GRIDSAG_TYPE)
+def _gridsag(b: _Slots) -> dict:
+    """OpticStudio's Grid Sag: an even asphere (CURV, CONI, PARM 1..8 on r^2..r^16) plus the
+    bicubic interpolant of the grid in the ``.DAT`` file named on the FIMP line, looked up beside
+    the ``.zmx`` (docs/formats-shop.md). Other PARMs (interpolation method, decentres) and XDAT
+    slots are refused when non-zero, as for every type."""
+    from pathlib import Path
+
+    from surfvar.shop.gridsag import locate_file, read_grid_sag
+
+    p = b.p
+    if p.fimp is None:
+        b.log.fail(b.tline, f"surface {b.n}: TYPE {GRIDSAG_TYPE} names no grid file (no FIMP line with the .DAT "
+                            "name): surfvar reads the grid from that file, beside the .zmx")
+    name, line = p.fimp
+    folder = Path(str(b.log.path)).parent
+    path = locate_file(name, folder)
+    if path is None:
+        b.log.fail(line, f"surface {b.n}: Grid Sag file {name!r} not found (looked in {folder})")
+    try:
+        grid = read_grid_sag(path)
+    except InputError as exc:
+        b.log.fail(line, f"surface {b.n}: Grid Sag file: {exc}")
+    b.log.notes.append(f"surface {b.n}: Grid Sag {grid.nx} x {grid.ny} grid from {path.name} "
+                       f"(x {grid.x[0]:g}..{grid.x[-1]:g} mm, y {grid.y[0]:g}..{grid.y[-1]:g} mm, derivatives "
+                       f"{grid.meta.get('derivatives', '')}); bicubic interpolation")
+    base = _evenasph(b)
+    if not base["coefficients"]:
+        base = _standard(b)
+    return {"kind": "grid_sag", "base": base, "grid": grid}
 
 
 @_surface_type("COORDBRK")
@@ -345,6 +378,9 @@ class Converter:
                               f"{', '.join(sorted(_SHAPES))}")
         b = _Slots(log, p, s)
         shape = _SHAPES[t](b)
+        if p.fimp is not None and t != GRIDSAG_TYPE:
+            log.skip(p.fimp[1], "FIMP", f"surface {n}: import-file name {p.fimp[0]!r} on a TYPE {t} surface, which "
+                                        "reads no file", aggregate=False)
         cb, decenter, after = b.cb, b.decenter, b.after
 
         for i, v in b.parm.items():

@@ -65,7 +65,6 @@ SURF_SKIP = {
     "HIDE": "drawing flags",
     "MIRR": "mirror-substrate drawing setting (a mirror is GLAS MIRROR)",
     "POPS": "physical-optics settings",
-    "FIMP": "surface import-file name",
     "MEMA": "mechanical semi-aperture (drawing)",
     "OEMA": "mechanical edge setting (drawing)",
     "MAZH": "mechanical aperture setting (drawing)",
@@ -371,6 +370,13 @@ class Parser:
         p.apertures.append((ln.kw, a, b, ln.no))
 
     kw_ELAP = kw_SQAP
+
+    def kw_FIMP(self, p: SurfaceRecord, ln: Line):
+        name = ln.rest.strip().strip('"').strip()
+        if name:
+            p.fimp = (name, ln.no)
+        else:
+            self.log.skip(ln.no, "FIMP", "surface import-file name, empty")
 
     def kw_OBDC(self, p: SurfaceRecord, ln: Line):
         p.obdc = (self.log.num(ln, 0, "aperture x decenter"), self.log.num(ln, 1, "aperture y decenter", 0.0), ln.no)

@@ -33,7 +33,8 @@ class SurfaceRecord:
     ``parm`` / ``xdat``: slot -> (value, line). ``glass``: ``("air",)``, ``("mirror",)``,
     ``("pickup", source, line)``, ``("model", name, nd, vd, dPgF, line)`` or
     ``("catalog", name, line, solve, nd or None, vd or None)``. ``apertures``: (keyword, a, b,
-    line); ``obdc``: (dx, dy, line) or None.
+    line); ``obdc``: (dx, dy, line) or None; ``fimp``: (the import file's name, line) of a non-empty
+    ``FIMP`` line (a Grid Sag surface's ``.DAT``) or None.
     """
 
     number: int
@@ -52,6 +53,7 @@ class SurfaceRecord:
     comment: str = ""
     apertures: list[tuple] = field(default_factory=list)
     obdc: tuple | None = None
+    fimp: tuple | None = None       # (file name, line) of a non-empty FIMP line
 
 
 @dataclass

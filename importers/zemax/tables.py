@@ -7,6 +7,8 @@ once. The format facts themselves are described in docs/formats-zemax.md.
 """
 from __future__ import annotations
 
+from surfvar.shop.gridsag import GRID_SAG_BASE_KINDS
+
 #: Lens-unit codes (first token of ``UNIT``) -> mm per unit.
 LENGTH_UNITS = {"MM": 1.0, "CM": 10.0, "IN": 25.4, "INCH": 25.4, "INCHES": 25.4,
                 "METER": 1000.0, "METERS": 1000.0, "M": 1000.0}
@@ -31,6 +33,11 @@ SHAPE_TYPE = {"even_asphere": "EVENASPH", "odd_asphere": "ODDASPHE", "toroidal":
               "xy_polynomial": "XPOLYNOM"}
 #: Zernike ordering -> Zemax TYPE of the Zernike sag surface
 ZERNIKE_TYPE = {"standard": "SZERNSAG", "fringe": "FZERNSAG"}
+#: the Grid Sag surface: an even asphere (CURV, CONI, PARM 1..8) plus the grid of the .DAT file
+#: named on the surface's FIMP line (docs/formats-shop.md)
+GRIDSAG_TYPE = "GRID_SAG"
+#: shape kinds a GRID_SAG surface's base can be (OpticStudio's Grid Sag base is an even asphere)
+GRIDSAG_BASE_KINDS = GRID_SAG_BASE_KINDS
 
 #: surface types refused, with what they are (the reader also keeps these words inside a block)
 REFUSED_TYPES = {
@@ -41,7 +48,7 @@ REFUSED_TYPES = {
     "BINARY_1": "binary optic (diffractive phase)", "BINARY_2": "binary optic (diffractive phase)",
     "BINARY_3": "binary optic (diffractive phase)", "BINARY_4": "binary optic (diffractive phase)",
     "SZERNPHA": "Zernike standard phase (diffractive)", "FZERNPHA": "Zernike fringe phase (diffractive)",
-    "GRID_SAG": "grid sag", "GRIDPHAS": "grid phase", "QED_TYPE": "Q-type asphere",
+    "GRIDPHAS": "grid phase", "QED_TYPE": "Q-type asphere",
     "BICONICX": "biconic Zernike", "BICONIC": "biconic", "XOSPHERE": "extended odd asphere",
     "XASPHERE": "extended asphere", "POLYNOMI": "polynomial surface", "IRREGULA": "irregular surface",
     "USERSURF": "user-defined (DLL) surface", "NONSEQCO": "non-sequential component",
@@ -62,7 +69,7 @@ REFUSED_TYPES = {
 
 #: PARM of the first radial coefficient (EVENASPH / Zernike r^2, r^4, ...; ODDASPHE r, r^2, ...;
 #: TOROIDAL y^2, y^4, ...)
-RADIAL_PARM = {"EVENASPH": 1, "ODDASPHE": 1, "TOROIDAL": 2, "SZERNSAG": 1, "FZERNSAG": 1}
+RADIAL_PARM = {"EVENASPH": 1, "ODDASPHE": 1, "TOROIDAL": 2, "SZERNSAG": 1, "FZERNSAG": 1, "GRID_SAG": 1}
 #: extrapolate flag of TOROIDAL and the Zernike sag surfaces
 EXTRAPOLATE_PARM = 0
 #: TOROIDAL radius of rotation (lens units, 0 = infinite)

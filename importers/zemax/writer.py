@@ -14,13 +14,13 @@ import math
 from surfvar.errors import InputError, UnsupportedFeatureError
 
 from . import markers
-from .tables import (COORDBRK_PARMS, EVENASPH_TERMS, EXTRAPOLATE_PARM, GLASS_NOTE, ODDASPHE_TERMS, PARAXIAL_PARMS,
-                     RADIAL_PARM,
+from .tables import (COORDBRK_PARMS, EVENASPH_TERMS, EXTRAPOLATE_PARM, GLASS_NOTE, GRIDSAG_BASE_KINDS,
+                     GRIDSAG_TYPE, ODDASPHE_TERMS, PARAXIAL_PARMS, RADIAL_PARM,
                      ROTATION_RADIUS_PARM, SHAPE_TYPE, TOROIDAL_TERMS, XDAT_FIRST_TERM, XDAT_NORM_RADIUS,
                      XDAT_TERMS, XPOLYNOM_TERMS, ZERNIKE_ASPHERE_TERMS, ZERNIKE_DECENTER_PARMS, ZERNIKE_TERMS,
                      ZERNIKE_TYPE)
 
-__all__ = ["write_zmx", "render"]
+__all__ = ["write_zmx", "render", "grid_file_names"]
 
 _NOTE_CHUNK = 200
 
@@ -133,7 +133,28 @@ def _limit(vals, n: int, what: str, where: str) -> list[float]:
     return vals
 
 
-def _shape_lines(shape, where: str) -> list[str]:
+def _gridsag_lines(shape, where: str, file_name: str | None) -> list[str]:
+    """TYPE GRID_SAG: the base even asphere on CURV / CONI / PARM 1..8 and the .DAT name on FIMP."""
+    b = shape.base.to_dict()
+    if b["kind"] not in GRIDSAG_BASE_KINDS:
+        raise UnsupportedFeatureError(
+            f"write_zmx: {where}: a Grid Sag surface on a {b['kind']!r} base: OpticStudio's Grid Sag base is a "
+            "plane, sphere, conic or even asphere; sample the whole departure from the base conic into the grid "
+            "(surfvar.shop.run_maps.fold_into_grid does) and write that")
+    if not file_name or any(ch in file_name for ch in '"\r\n'):
+        raise InputError(f"write_zmx: {where}: Grid Sag file name {file_name!r} cannot be written on a FIMP line")
+    c = _limit(b.get("coefficients", []), EVENASPH_TERMS, "asphere", where)
+    L = [f"  TYPE {GRIDSAG_TYPE}", f"  FIMP {file_name}", f"  CURV {_f(b.get('curvature', 0.0))}",
+         f"  CONI {_f(b.get('conic', 0.0))}"]
+    first = RADIAL_PARM[GRIDSAG_TYPE]
+    for i in range(EVENASPH_TERMS):
+        L.append(f"  PARM {first + i} {_f(c[i] if i < len(c) else 0.0)}")
+    return L
+
+
+def _shape_lines(shape, where: str, grid_file: str | None = None) -> list[str]:
+    if shape.kind == "grid_sag":
+        return _gridsag_lines(shape, where, grid_file)
     d = _flatten(shape, where).to_dict()
     k = d["kind"]
     L: list[str] = []
@@ -268,8 +289,17 @@ def _notes_lines(paragraphs: list[str]) -> list[str]:
     return out
 
 
-def render(system) -> list[str]:
-    """The lines (without line ends) of the ``.zmx`` text for ``system``."""
+def grid_file_names(system, stem: str = "surface") -> dict[int, str]:
+    """Surface index -> the ``.DAT`` name :func:`write_zmx` gives each Grid Sag surface
+    (``<stem>_S<index>.DAT``)."""
+    return {i: f"{stem}_S{i}.DAT" for i, s in enumerate(system.surfaces)
+            if s.coordinate_break is None and s.shape.kind == "grid_sag"}
+
+
+def render(system, grid_files: dict[int, str] | None = None) -> list[str]:
+    """The lines (without line ends) of the ``.zmx`` text for ``system``; ``grid_files`` names the
+    ``.DAT`` file of each Grid Sag surface (default :func:`grid_file_names`)."""
+    grid_files = grid_file_names(system) if grid_files is None else grid_files
     from surfvar.model import Transform
 
     surfs = system.surfaces
@@ -393,7 +423,7 @@ def render(system) -> list[str]:
                 L.append(f"  COMM {_text(s.label, 'surface label')}")
             if i == system.stop:
                 L.append("  STOP")
-            L += _shape_lines(s.shape, where)
+            L += _shape_lines(s.shape, where, grid_files.get(i))
             L.append(f"  DISZ {disz(own)}")
             if s.mirror and i > 0:
                 L.append("  GLAS MIRROR 0 0 1.5 40 0 0 0 0 0 0")
@@ -413,14 +443,23 @@ def render(system) -> list[str]:
     return L
 
 
-def write_zmx(system, path=None) -> str:
+def write_zmx(system, path=None, grid_comments=()) -> str:
     """Write ``system`` as a sequential Zemax ``.zmx`` prescription.
+
+    A Grid Sag surface (shape ``grid_sag`` on a plane, sphere, conic or even-asphere base) is
+    written as ``TYPE GRID_SAG`` with its grid in a ``.DAT`` file beside the ``.zmx``
+    (``<stem>_S<index>.DAT``, :func:`grid_file_names`; mm, with the grid's derivatives), named on
+    the surface's ``FIMP`` line; the reader finds it there.
 
     Parameters
     ----------
     system : OpticalSystem
     path : str or Path, optional
-        Where to write the file (ASCII when the text is ASCII, else UTF-16LE with a BOM).
+        Where to write the file (ASCII when the text is ASCII, else UTF-16LE with a BOM), and the
+        Grid Sag files beside it. Without a path only the text is made (its FIMP lines name
+        ``surface_S<index>.DAT``).
+    grid_comments : iterable of str
+        ``!`` comment lines for the ``.DAT`` files.
 
     Returns
     -------
@@ -435,9 +474,18 @@ def write_zmx(system, path=None) -> str:
     InputError
         Unwritable text (a line break in a label, a glass name with spaces, ...).
     """
-    text = "\r\n".join(render(system)) + "\r\n"
+    from pathlib import Path
+
+    names = grid_file_names(system, Path(path).stem if path is not None else "surface")
+    text = "\r\n".join(render(system, names)) + "\r\n"
     if path is not None:
         from surfvar.native import atomic_write
+        from surfvar.shop.gridsag import write_grid_sag
+
+        for i, name in names.items():
+            write_grid_sag(Path(path).parent / name, system.surfaces[i].shape.grid, "mm",
+                           [f"surface {i} {system.surfaces[i].label}".rstrip() + f" of {system.name}",
+                            *grid_comments])
 
         data = text.encode("ascii") if text.isascii() else b"\xff\xfe" + text.encode("utf-16-le")
         try:

@@ -25,14 +25,17 @@ import numpy as np
 from ..errors import InputError
 from .grid import SurfaceMap
 
-__all__ = ["read_grid_sag", "write_grid_sag", "render_grid_sag", "parse_grid_sag", "UNIT_FLAGS",
-           "MIN_POINTS"]
+__all__ = ["read_grid_sag", "write_grid_sag", "render_grid_sag", "parse_grid_sag", "locate_file", "fold_for_grid_sag",
+           "UNIT_FLAGS", "MIN_POINTS", "GRID_SAG_BASE_KINDS", "GRID_SAG_ASPHERE_TERMS"]
 
 #: unitflag -> (name, mm per unit)
 UNIT_FLAGS = {0: ("mm", 1.0), 1: ("cm", 10.0), 2: ("in", 25.4), 3: ("m", 1000.0)}
 _UNIT_OF_NAME = {name: (flag, s) for flag, (name, s) in UNIT_FLAGS.items()}
 #: the fewest nodes per axis OpticStudio accepts in a Grid Sag file
 MIN_POINTS = 5
+#: shape kinds OpticStudio's Grid Sag surface can have as its base (an even asphere, PARM 1..8)
+GRID_SAG_BASE_KINDS = ("plane", "sphere", "conic", "even_asphere")
+GRID_SAG_ASPHERE_TERMS = 8
 
 
 def _ascii(text: str) -> str:
@@ -200,3 +203,63 @@ def read_grid_sag(path) -> SurfaceMap:
     p = Path(path)
     text, _ = read_text(p)
     return parse_grid_sag(text, str(p))
+
+
+def locate_file(name: str, folder) -> Path | None:
+    """The data file a prescription names (a Grid Sag ``.DAT``, a CODE V INT file): ``name`` as
+    given (absolute, or relative to ``folder``, the prescription's folder), else its last path
+    component in ``folder`` (a Windows path written on another machine), else the same
+    case-insensitively (``x.DAT`` for ``x.dat``); None when none exists."""
+    from pathlib import PureWindowsPath
+
+    folder = Path(folder)
+    raw = Path(name)
+    cands = [raw if raw.is_absolute() else folder / raw]
+    base = PureWindowsPath(name).name if "\\" in name else raw.name
+    cands.append(folder / base)
+    for c in cands:
+        if c.is_file():
+            return c
+    try:
+        low = base.lower()
+        for c in sorted(folder.iterdir()):
+            if c.name.lower() == low and c.is_file():
+                return c
+    except OSError:
+        pass
+    return None
+
+
+def fold_for_grid_sag(shape, error, x, y, meta: dict | None = None):
+    """A Zemax-writable Grid Sag shape equal to ``shape + error`` on the grid ``x``, ``y``.
+
+    OpticStudio's Grid Sag base is an even asphere, so a base of another kind (an XY polynomial,
+    Zernike sag, ...) keeps only its base conic and the rest of its departure goes into the grid
+    with the error: ``grid = shape - conic + error``, sampled with exact first derivatives
+    (:func:`surfvar.shop.grid.sample_shape`). A plane / sphere / conic / even-asphere base (at
+    most 8 terms) stays the base and the grid holds the error alone. ``error`` may be None.
+    """
+    from ..shapes import Conic, GridSagShape, Plane
+
+    kind = shape.kind
+    fits = kind in GRID_SAG_BASE_KINDS and (kind != "even_asphere"
+                                            or len(shape.coefficients) <= GRID_SAG_ASPHERE_TERMS)
+    if fits:
+        base = shape
+    elif shape.base_curvature == 0.0 and shape.base_conic == 0.0:
+        base = Plane()
+    else:
+        base = Conic(curvature=shape.base_curvature, conic=shape.base_conic)
+
+    def departure(X, Y):
+        z, zx, zy = (0.0, 0.0, 0.0) if fits else tuple(
+            a - b for a, b in zip(shape.sag_gradient(X, Y), base.sag_gradient(X, Y)))
+        if error is not None:
+            ez, ex, ey = error.sag_gradient(X, Y)
+            z, zx, zy = z + ez, zx + ex, zy + ey
+        shape_ = np.shape(X)
+        return tuple(np.broadcast_to(np.asarray(a, float), shape_) for a in (z, zx, zy))
+
+    from .grid import sample_shape
+
+    return GridSagShape(base, sample_shape(departure, x, y, meta=meta))
