@@ -140,10 +140,12 @@ def test_grid_sag_shape_round_trips_through_native_yaml(tmp_path):
 # Zemax Grid Sag .DAT
 # --------------------------------------------------------------------------------------------
 
-def _published_dat(path, nx, ny, delx, dely, unitflag, xdec, ydec, f, unit_mm, derivatives=True, nodata=()):
+def _published_dat(path, nx, ny, delx, dely, unitflag, xdec, ydec, f, unit_mm, derivatives=True, nodata=(),
+                   fxy=asym_xy):
     """A Grid Sag file made here from the published layout (FORMATS.md §9), not by surfvar's
     writer: header, then rows from the +y edge down, each from -x to +x; z in the unit, d2z/dxdy
-    per unit; nodata points ``0 0 0 0 1``. Returns the node coordinates (mm) row by row."""
+    per unit (``f`` gives z, dz/dx, dz/dy and ``fxy`` d2z/dxdy, mm); nodata points ``0 0 0 0 1``.
+    Returns the node coordinates (mm) row by row."""
     lines = ["! written by the test from the published Grid Sag layout", f"{nx} {ny} {delx} {dely} {unitflag} "
              f"{xdec} {ydec}"]
     nodes = []
@@ -156,7 +158,7 @@ def _published_dat(path, nx, ny, delx, dely, unitflag, xdec, ydec, f, unit_mm, d
                 lines.append("0 0 0 0 1")
                 continue
             z, zx, zy = (float(v) for v in f(xv, yv))
-            zxy = float(asym_xy(xv, yv))
+            zxy = float(fxy(xv, yv))
             vals = (z / unit_mm, zx, zy, zxy * unit_mm) if derivatives else (z / unit_mm, 0, 0, 0)
             lines.append(" ".join(f"{v:.17g}" for v in vals) + (" 0" if nodata else ""))
     path.write_text("\n".join(lines) + "\n")

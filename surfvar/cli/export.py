@@ -18,6 +18,9 @@ def export_cmd(
     band: Optional[str] = typer.Option(None, "--band", help="One band LO:HI of the run (default: every band)."),
     surface: Optional[str] = typer.Option(None, "--surface", help="The analyzed surface (index or label); "
                                           "refused when it is not the run's."),
+    attach: str = typer.Option("worst", "--attach", help="The map attached to the exported prescription: worst "
+                               "(the worst error of the field deciding the band's worst PV), upper, lower, "
+                               "worst_f<i>, or none."),
     check: bool = typer.Option(True, "--check/--no-check", help="Re-import the exported prescription and "
                                "trace it against surfvar's own evaluation (grid-sag, codev-int)."),
     as_json: bool = typer.Option(False, "--json", help="Print the manifest (export.yaml) as JSON."),
@@ -37,7 +40,8 @@ def export_cmd(
     ensure_run_dir(out, "-o")
     err = console(stderr=True)
     progress = None if as_json else (lambda msg: err.print(f"[dim]{msg}[/dim]", highlight=False))
-    manifest = export_run(run_dir, out, fmt_, band=band, surface=surface, check=check, progress=progress)
+    manifest = export_run(run_dir, out, fmt_, band=band, surface=surface, check=check, attach=attach,
+                          progress=progress)
     if as_json:
         typer.echo(json_text(manifest))
         return

@@ -5,7 +5,7 @@ Per band of the run (and its analyzed surface): the ``upper`` and ``lower`` maps
 field's worst admissible error ``worst_f<i>`` (guaranteed runs), each in one file of the chosen
 format (Grid Sag ``.DAT``, CODE V INT, CSV), their headers stating system, surface, band, W,
 class, alignment, units, frame and sign. For ``grid-sag`` and ``codev-int`` also the system
-with the band's worst error (the field that decides the band's worst PV) attached to the
+with the band's worst error (the field that decides the band's worst PV; or another map, ``attach``) attached to the
 surface, as ``.zmx`` + Grid Sag ``.DAT`` or ``.seq`` + INT file, re-imported and traced against
 surfvar's own evaluation of that error; the difference is in ``export.yaml``.
 
@@ -156,7 +156,7 @@ def _g_sum(info: RunInfo) -> float:
 
 
 def export_run(run_dir, out_dir, fmt: str, band: str | None = None, surface=None, check: bool = True,
-               progress=None) -> dict:
+               attach: str = "worst", progress=None) -> dict:
     """Write the shop files of a run (see the module docstring) into ``out_dir``.
 
     Parameters
@@ -169,6 +169,11 @@ def export_run(run_dir, out_dir, fmt: str, band: str | None = None, surface=None
         The analyzed surface's index or label; refused when it is not the run's.
     check : bool
         Re-import the exported prescription and trace it (grid-sag, codev-int).
+    attach : str
+        The map attached to the exported prescription (grid-sag, codev-int): ``worst`` (the
+        worst error of the field that decides the band's worst PV; none when the band has no
+        worst errors, e.g. a paper run), a map name (``upper``, ``lower``, ``worst_f<i>``), or
+        ``none``.
     progress : callable(str), optional
         Told what is being written.
 
@@ -191,6 +196,7 @@ def export_run(run_dir, out_dir, fmt: str, band: str | None = None, surface=None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     bands = run_bands(info.root, band, info)
+    targets = {rb.key: _attach_target(rb, attach) for rb in bands}      # refuse a bad --attach before writing
     stem0 = f"{safe_name(info.system_name)}_s{info.surface}"
     lam_mm = info.wavelength_um * 1e-3
     tol_mm = OPL_TARGET_WAVES * lam_mm / _g_sum(info)
@@ -250,29 +256,41 @@ def export_run(run_dir, out_dir, fmt: str, band: str | None = None, surface=None
             ok = np.isfinite(m.z)
             rec["pv_um"] = float(np.ptp(m.z[ok & core]) * 1e3) if (ok & core).any() else None
             entry["files"].append(rec)
-        if fmt in ("grid-sag", "codev-int") and rb.worst_field is not None:
+        target = targets[rb.key]
+        if fmt in ("grid-sag", "codev-int") and target is not None:
             if setup is None and check:
                 from ..analysis.engine import prepare
 
                 if progress:
                     progress("tracing the nominal system (fixed reference spheres)")
                 setup = prepare(info.system, info.surface, info.fields_spec or None, info.pupil_spec or None)
-            entry["prescription"] = _prescription(info, rb, fmt, out, stem0, tol_mm, setup if check else None,
-                                                  progress)
+            entry["prescription"] = _prescription(info, rb, target, fmt, out, stem0, tol_mm,
+                                                  setup if check else None, progress)
         manifest["bands"].append(entry)
     atomic_write_text(out / "export.yaml", yaml.safe_dump(manifest, sort_keys=False))
     return manifest
 
 
-def _prescription(info: RunInfo, rb: RunBand, fmt: str, out: Path, stem0: str, tol_mm: float, setup, progress):
-    """Write the system with the band's worst error on the analyzed surface; re-import and trace."""
+def _attach_target(rb: RunBand, attach: str) -> str | None:
+    """The map name ``attach`` selects in band ``rb`` (None: no prescription)."""
+    if attach == "worst":
+        return None if rb.worst_field is None else f"worst_f{rb.worst_field + 1}"
+    if attach == "none":
+        return None
+    if attach not in rb.names():
+        raise InputError(f"--attach {attach!r}: band {rb.label} has the maps {', '.join(rb.names()) or 'none'} "
+                         "(or give worst / none)")
+    return attach
+
+
+def _prescription(info: RunInfo, rb: RunBand, name: str, fmt: str, out: Path, stem0: str, tol_mm: float, setup,
+                  progress):
+    """Write the system with the map ``name`` on the analyzed surface; re-import and trace."""
     from ..importing import load_system
     from ..shapes import GridSagShape
     from .gridsag import fold_for_grid_sag
 
-    w = next(w for w in rb.worst if w["field"] == rb.worst_field)
-    name = f"worst_f{w['field'] + 1}"
-    error = w["error"]
+    error = rb.error(name)
     k = info.surface
     nominal = info.system.surfaces[k].shape
     stem = f"{stem0}_{rb.key}_{name}"
@@ -301,8 +319,8 @@ def _prescription(info: RunInfo, rb: RunBand, fmt: str, out: Path, stem0: str, t
             progress(f"band {rb.label}: {path.name} (+ its INT file)")
         save_seq(system, path, int_comments=_comments(meta))
         grid_file = f"{path.stem}_S{k}.int"
-    rec = {"path": path.name, "grid_file": grid_file, "map": name, "field": w["field"] + 1,
-           "field_xy": list(w["field_xy"]), "grid": {"nx": int(x.size), "ny": int(y.size),
+    rec = {"path": path.name, "grid_file": grid_file, "map": name,
+           "grid": {"nx": int(x.size), "ny": int(y.size),
                                                       "dx_mm": float(x[1] - x[0]),
                                                       "max_interpolation_error_mm": err_mm, "target_met": bool(met)}}
     if setup is not None:
@@ -317,6 +335,8 @@ def _prescription(info: RunInfo, rb: RunBand, fmt: str, out: Path, stem0: str, t
                         "pv_reimported_waves": [float(v) for v in pv_back],
                         "max_abs_difference_waves": float(np.nanmax(np.abs(pv_back - pv_own))),
                         "lost_rays": lost}
+    if "field" in meta:
+        rec["field"], rec["field_xy"] = meta["field"], meta["field_xy"]
     return rec
 
 

@@ -94,6 +94,22 @@ class RunBand:
     worst: list = field(default_factory=list)
     worst_field: int | None = None
     map_csv: Path | None = None
+    _csv_mask: tuple | None = field(default=None, repr=False)
+
+    def csv_mask(self):
+        """``(x nodes, y nodes, mask (ny, nx))`` of the run's map CSV (nodes with values), or None."""
+        if self._csv_mask is None and self.map_csv is not None:
+            try:
+                a = np.loadtxt(self.map_csv, delimiter=",", skiprows=1, usecols=(0, 1, 2), ndmin=2)
+            except (OSError, ValueError):
+                a = None
+            if a is not None and a.size:
+                xs, ys = np.unique(a[:, 0]), np.unique(a[:, 1])
+                if xs.size >= 2 and ys.size >= 2 and xs.size * ys.size == a.shape[0]:
+                    m = np.zeros((ys.size, xs.size), bool)
+                    m[np.searchsorted(ys, a[:, 1]), np.searchsorted(xs, a[:, 0])] = np.isfinite(a[:, 2])
+                    self._csv_mask = (xs, ys, m)
+        return self._csv_mask
 
     def class_text(self) -> str:
         """The admissible class in words (for file headers)."""
@@ -196,7 +212,8 @@ def run_bands(run_dir, band: str | None = None, info: RunInfo | None = None) -> 
         if not p.is_file():
             raise InputError(f"{info.root}: band {b.label} has no {p.relative_to(info.root)}")
         try:
-            d = yaml.safe_load(p.read_text(encoding="utf-8"))
+            # the C loader when PyYAML has it: a band file holds its map CSV as one long string
+            d = yaml.load(p.read_text(encoding="utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
         except (OSError, yaml.YAMLError) as exc:
             raise InputError(f"{p}: not readable YAML ({exc})") from None
         if not isinstance(d, dict):
@@ -262,25 +279,16 @@ def footprint_mask(rb: RunBand, info: RunInfo, x: np.ndarray, y: np.ndarray, mar
     cx, cy, r = info.footprint
     grow = margin_cells
     inside = None
-    if rb.map_csv is not None:
-        try:
-            a = np.genfromtxt(rb.map_csv, delimiter=",", names=True)
-            cxs, cys = np.unique(a["x_mm"]), np.unique(a["y_mm"])
-            vals = a["upper_um"]
-            ok = np.isfinite(vals)
-            if cxs.size >= 2 and cys.size >= 2 and ok.any() and cxs.size * cys.size == a.size:
-                ix = np.clip(np.rint((X - cxs[0]) / (cxs[1] - cxs[0])), 0, cxs.size - 1).astype(int)
-                iy = np.clip(np.rint((Y - cys[0]) / (cys[1] - cys[0])), 0, cys.size - 1).astype(int)
-                grid_ok = np.zeros((cys.size, cxs.size), bool)
-                jj = np.searchsorted(cys, a["y_mm"])
-                ii = np.searchsorted(cxs, a["x_mm"])
-                grid_ok[jj[ok], ii[ok]] = True
-                within = (X >= cxs[0] - 0.5 * (cxs[1] - cxs[0])) & (X <= cxs[-1] + 0.5 * (cxs[1] - cxs[0])) & \
-                         (Y >= cys[0] - 0.5 * (cys[1] - cys[0])) & (Y <= cys[-1] + 0.5 * (cys[1] - cys[0]))
-                inside = grid_ok[iy, ix] & within
-                grow += int(math.ceil(max(cxs[1] - cxs[0], cys[1] - cys[0]) / h))
-        except (OSError, ValueError, KeyError):
-            inside = None
+    csv = rb.csv_mask()
+    if csv is not None and csv[2].any():
+        cxs, cys, grid_ok = csv
+        hx, hy = cxs[1] - cxs[0], cys[1] - cys[0]
+        ix = np.clip(np.rint((X - cxs[0]) / hx), 0, cxs.size - 1).astype(int)
+        iy = np.clip(np.rint((Y - cys[0]) / hy), 0, cys.size - 1).astype(int)
+        within = (X >= cxs[0] - 0.5 * hx) & (X <= cxs[-1] + 0.5 * hx) & (Y >= cys[0] - 0.5 * hy) & \
+                 (Y <= cys[-1] + 0.5 * hy)
+        inside = grid_ok[iy, ix] & within
+        grow += int(math.ceil(max(hx, hy) / h))
     if inside is None:
         inside = (X - cx) ** 2 + (Y - cy) ** 2 <= r * r
     return ndimage.binary_dilation(inside, iterations=grow) if grow > 0 else inside
