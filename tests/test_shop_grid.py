@@ -3,7 +3,7 @@
 Truths: closed forms (a bicubic Hermite patch reproduces any function cubic in x and in y exactly,
 and finite-difference derivatives are exact for quadratics, so such maps come back to rounding;
 the h⁴ convergence of Hermite interpolation), files written by these tests from the published
-layouts (FORMATS.md §9) and read by surfvar's readers, and surfvar's writers' output read back by
+layouts (docs/formats-shop.md) and read by surfvar's readers, and surfvar's writers' output read back by
 the minimal, independent parsers below. Orientation is checked with the asymmetric map
 ``z = a x + b x y² + c y³`` on a non-square, decentred grid: a swapped or mirrored axis changes it.
 """
@@ -142,7 +142,7 @@ def test_grid_sag_shape_round_trips_through_native_yaml(tmp_path):
 
 def _published_dat(path, nx, ny, delx, dely, unitflag, xdec, ydec, f, unit_mm, derivatives=True, nodata=(),
                    fxy=asym_xy):
-    """A Grid Sag file made here from the published layout (FORMATS.md §9), not by surfvar's
+    """A Grid Sag file made here from the published layout (docs/formats-shop.md §2), not by surfvar's
     writer: header, then rows from the +y edge down, each from -x to +x; z in the unit, d2z/dxdy
     per unit (``f`` gives z, dz/dx, dz/dy and ``fxy`` d2z/dxdy, mm); nodata points ``0 0 0 0 1``.
     Returns the node coordinates (mm) row by row."""
@@ -287,7 +287,7 @@ def test_write_grid_sag_refuses_what_opticstudio_cannot_read(tmp_path):
 # --------------------------------------------------------------------------------------------
 
 def _published_int(path, nx, ny, wvl, ssz, nda, counts_of, extent_comment=None):
-    """An INT file made here from the published layout (FORMATS.md §9) with surfvar's choices:
+    """An INT file made here from the published layout (docs/formats-shop.md §3) with surfvar's choices:
     ``GRD nx ny`` columns first, the first row of integers at +y, left to right."""
     lines = ["! written by the test"]
     if extent_comment:
@@ -306,7 +306,8 @@ def test_read_int_orientation_and_scale_of_a_published_layout_file(tmp_path):
     xs = np.linspace(*extent[:2], nx)
     ys_top_down = np.linspace(extent[3], extent[2], ny)
     wvl, ssz = 0.6328, 2000
-    counts = lambda c, r: 32767 if (c, r) == (0, 0) else int(round(asym(xs[c], ys_top_down[r])[0] * 1e3 * ssz / wvl))  # noqa: E731,E501
+    def counts(c, r):
+        return 32767 if (c, r) == (0, 0) else int(round(asym(xs[c], ys_top_down[r])[0] * 1e3 * ssz / wvl))
     p = tmp_path / "asym.int"
     _published_int(p, nx, ny, wvl, ssz, 32767, counts)
     m = read_int(p, extent=extent)

@@ -2,7 +2,7 @@
 surface with an INT deformation, and the writers that write them.
 
 Truths: prescription and grid files written by these tests from the published layouts
-(FORMATS.md §9; the surfvar conventions of docs/formats-shop.md for where the file is named),
+(docs/formats-shop.md, which also states surfvar's conventions for where the file is named),
 traced by surfvar against the same system carrying the exact function the test wrote: the map
 ``z = a x + b x y² + c y³`` is cubic in x and y, so the bicubic interpolant with the file's
 derivatives reproduces it exactly and the traced path lengths agree to rounding, while a

@@ -258,8 +258,8 @@ class Converter:
             elif semi:
                 r, cx, cy = semi, 0.0, 0.0
             else:
-                raise InputError(f"{src}:{line}: surface {i}: INT file {path.name} has no lateral scale and the surface "
-                                 "has no clear aperture (CIR) to scale it to") from None
+                raise InputError(f"{src}:{line}: surface {i}: INT file {path.name} has no lateral scale and the "
+                                 "surface has no clear aperture (CIR) to scale it to") from None
             probe = read_int(path, extent=(-1.0, 1.0, -1.0, 1.0))
             h = 2.0 * r / (max(probe.nx, probe.ny) - 1)
             ex = 0.5 * h * (probe.nx - 1)

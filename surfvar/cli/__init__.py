@@ -13,8 +13,8 @@ Files:
                   ``montecarlo`` and ``invert`` call
 - ``montecarlo``  ``surfvar montecarlo``: the Monte Carlo check of a run directory
 - ``compare``     ``surfvar compare``: OpticStudio exports re-traced and tabulated
-- ``import_``     ``surfvar import`` (``import`` is a Python keyword)
 - ``export``      ``surfvar export``: a run's maps and worst errors as Grid Sag / CODE V INT / CSV
+- ``import_``     ``surfvar import`` (``import`` is a Python keyword)
 - ``__main__``    ``python -m surfvar.cli``
 
 Each command module registers its command with ``@app.command`` when it is imported; the
@@ -31,6 +31,6 @@ from __future__ import annotations
 
 from .common import app, console, fmt, main
 
-from . import trace, plugins, analyze, invert, report, montecarlo, compare, import_, export  # noqa: E402,F401
+from . import trace, plugins, analyze, invert, report, montecarlo, compare, export, import_  # noqa: E402,F401
 
 __all__ = ["app", "console", "fmt", "main"]

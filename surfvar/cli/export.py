@@ -60,8 +60,10 @@ def export_cmd(
             t.add_row(b["band"], f["map"], f["path"], fmt(f.get("pv_um"), ".4g"), gtxt, itxt)
         p = b.get("prescription")
         if p:
+            pg = p["grid"]
             t.add_row(b["band"], p["map"] + " attached", f"{p['path']} + {p['grid_file']}", "",
-                      f"{p['grid']['nx']}×{p['grid']['ny']}", fmt(p["grid"]["max_interpolation_error_mm"], ".1e") + " mm")
+                      f"{pg['nx']}×{pg['ny']}, {fmt(pg['dx_mm'], '.3g')} mm",
+                      fmt(pg.get("max_interpolation_error_opl_waves"), ".1e"))
     con.print(t)
     for b in manifest["bands"]:
         c = (b.get("prescription") or {}).get("check")

@@ -5,17 +5,19 @@ Per band of the run (and its analyzed surface): the ``upper`` and ``lower`` maps
 field's worst admissible error ``worst_f<i>`` (guaranteed runs), each in one file of the chosen
 format (Grid Sag ``.DAT``, CODE V INT, CSV), their headers stating system, surface, band, W,
 class, alignment, units, frame and sign. For ``grid-sag`` and ``codev-int`` also the system
-with the band's worst error (the field that decides the band's worst PV; or another map, ``attach``) attached to the
-surface, as ``.zmx`` + Grid Sag ``.DAT`` or ``.seq`` + INT file, re-imported and traced against
-surfvar's own evaluation of that error; the difference is in ``export.yaml``.
+with one map attached to the surface (``attach``; default the worst error of the field that
+decides the band's worst PV), as ``.zmx`` + Grid Sag ``.DAT`` or ``.seq`` + INT file,
+re-imported and traced against surfvar's own evaluation of that error; the difference is in
+``export.yaml``.
 
 The grid: square, centred on the footprint, two cells beyond its enclosing circle, its
 spacing the coarsest of 65, 129, 257, 513 nodes per side at which the format's interpolant
-(bicubic with the file's exact derivatives for Grid Sag; with finite-difference derivatives of
-the quantized integers for INT and of the values for CSV) reproduces every exported sag within
-:data:`OPL_TARGET_WAVES` of optical path on the footprint: sag error x (n_in + n_out) <=
-2e-5 waves, a fifth of the 1e-4 wave round-trip tolerance (a PV moves by at most twice the
-largest path error). Maps hold no data beyond the beam footprint plus that margin.
+(bicubic with the file's exact derivatives for Grid Sag; with finite-difference derivatives for
+INT and CSV) reproduces every exported sag within :data:`OPL_TARGET_WAVES` of optical path on
+the footprint: sag error x (n_in + n_out) <= 2e-5 waves, a fifth of the 1e-4 wave round-trip
+tolerance (a PV moves by at most twice the largest path error). The INT integers' quantization
+does not shrink with the spacing and is reported beside it. Maps hold no data beyond the beam
+footprint plus that margin. docs/formats-shop.md describes the files.
 """
 from __future__ import annotations
 
@@ -320,9 +322,10 @@ def _prescription(info: RunInfo, rb: RunBand, name: str, fmt: str, out: Path, st
         save_seq(system, path, int_comments=_comments(meta))
         grid_file = f"{path.stem}_S{k}.int"
     rec = {"path": path.name, "grid_file": grid_file, "map": name,
-           "grid": {"nx": int(x.size), "ny": int(y.size),
-                                                      "dx_mm": float(x[1] - x[0]),
-                                                      "max_interpolation_error_mm": err_mm, "target_met": bool(met)}}
+           "grid": {"nx": int(x.size), "ny": int(y.size), "dx_mm": float(x[1] - x[0]),
+                    "max_interpolation_error_mm": err_mm,
+                    "max_interpolation_error_opl_waves": err_mm * _g_sum(info) / (info.wavelength_um * 1e-3),
+                    "target_met": bool(met)}}
     if setup is not None:
         if progress:
             progress(f"band {rb.label}: re-importing {path.name} and tracing it")
