@@ -331,6 +331,9 @@ def test_cli_export_json_and_one_line_errors(paper_run, tmp_path, capsys):
         assert len(r.stderr.strip().splitlines()) == 1
     r = _cli(capsys, "export", str(tmp_path / "nothere"), "--format", "csv", "-o", str(tmp_path / "y"))
     assert r.returncode == 2 and "no such run directory" in r.stderr
+    (tmp_path / "afile").write_text("x")
+    r = _cli(capsys, "export", str(paper_run), "--format", "csv", "-o", str(tmp_path / "afile"))
+    assert r.returncode == 2 and "exists and is not a folder" in r.stderr
 
 
 def test_export_refuses_a_folder_that_is_not_a_run(tmp_path):

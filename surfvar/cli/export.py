@@ -29,15 +29,24 @@ def export_cmd(
     OpticStudio, CODE V or a shop; headers state W, band, class, alignment, units, frame, sign."""
     from pathlib import Path
 
-    from ..shop.export import FORMATS, export_run
-    from .common import ensure_run_dir
+    import os
+
     from ..errors import InputError
+    from ..shop.export import FORMATS, export_run
 
     if fmt_ not in FORMATS:
         raise InputError(f"--format {fmt_!r}: expected one of {', '.join(FORMATS)}")
     if not Path(run_dir).is_dir():
         raise InputError(f"{run_dir}: no such run directory")
-    ensure_run_dir(out, "-o")
+    o = Path(out)
+    if o.exists() and not o.is_dir():
+        raise InputError(f"-o {o}: exists and is not a folder")
+    try:
+        o.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"-o {o}: cannot create the folder ({exc.strerror or exc})") from None
+    if not os.access(o, os.W_OK | os.X_OK):
+        raise InputError(f"-o {o}: the folder is not writable")
     err = console(stderr=True)
     progress = None if as_json else (lambda msg: err.print(f"[dim]{msg}[/dim]", highlight=False))
     manifest = export_run(run_dir, out, fmt_, band=band, surface=surface, check=check, attach=attach,

@@ -196,7 +196,10 @@ def export_run(run_dir, out_dir, fmt: str, band: str | None = None, surface=None
         raise InputError(f"{info.root}: the run analyzed surface {info.surface} ({info.surface_label}), not "
                          f"{surface!r}")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
     bands = run_bands(info.root, band, info)
     targets = {rb.key: _attach_target(rb, attach) for rb in bands}      # refuse a bad --attach before writing
     stem0 = f"{safe_name(info.system_name)}_s{info.surface}"

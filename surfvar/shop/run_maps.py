@@ -259,11 +259,12 @@ def run_bands(run_dir, band: str | None = None, info: RunInfo | None = None) -> 
 def _analysis_fields(info: RunInfo, d: dict) -> list[tuple[float, float]]:
     """The analysis' field points (in the order ``worst_errors_mm`` follows)."""
     from .. import sampling
+    from ..errors import SurfvarError
 
     try:
         fg = sampling.parse_fields(info.fields_spec or None, info.system)
         return [(float(a), float(b)) for a, b in zip(fg.x, fg.y)]
-    except Exception:                      # noqa: BLE001 - fall back to the forward check's fields
+    except SurfvarError:                   # fall back to the forward check's fields
         return [(float(r["field_x"]), float(r["field_y"])) for r in d.get("forward_check") or []]
 
 
