@@ -72,6 +72,8 @@ LAYER_OF = {
     "surfvar.compare": "analysis",
     "surfvar.zemax_conventions": "analysis",
     "surfvar.raycompare": "analysis",
+    # shop formats, measured maps and `surfvar check` (issue 23): they read run directories and trace
+    "surfvar.shop.*": "analysis",
     "surfvar.plots.*": "report",
     "surfvar": "facade",
     "surfvar.cli.*": "cli",

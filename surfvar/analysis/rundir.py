@@ -17,6 +17,9 @@ Layout (all files written atomically)::
     RUN_DIR/montecarlo/traditional_state.yaml
     RUN_DIR/figures/*.png                      figures (analyze, montecarlo and report write them)
     RUN_DIR/report.html                        the report page of ``surfvar report``
+    RUN_DIR/check/<map>_<key>.png              the figure of ``surfvar check`` for a measured map
+    RUN_DIR/spec.html, spec.md                 the specification sheet (``surfvar spec``)
+    RUN_DIR/figures/spec_frame.png             its figure (local frame, footprint, aperture)
 
 ``<key>`` is a band's :attr:`~surfvar.analysis.bands.Band.key` (``slope_0_2``, ...). A prescribed-
 wavefront run (``surfvar invert -o DIR``) is another kind of directory: ``invert.yaml`` and
@@ -51,6 +54,9 @@ MONTECARLO = "montecarlo"
 TRADITIONAL = "traditional"
 INVERT_YAML = "invert.yaml"
 INVERT_MAPS = "invert_maps.csv"
+CHECK = "check"
+SPEC_HTML = "spec.html"
+SPEC_MD = "spec.md"
 
 
 #: Longest name :func:`safe_name` returns (room for suffixes within common 255-byte limits).
@@ -214,6 +220,19 @@ class RunDir:
     @property
     def report(self) -> Path:
         return self.root / REPORT
+
+    # --- checking a measured part and the specification sheet -------------------------------
+    def check_figure(self, name: str) -> Path:
+        """``check/<name>.png``: the figure ``surfvar check`` draws for a measured map."""
+        return self.root / CHECK / f"{_component(name, 'check figure name')}.png"
+
+    @property
+    def spec_html(self) -> Path:
+        return self.root / SPEC_HTML
+
+    @property
+    def spec_md(self) -> Path:
+        return self.root / SPEC_MD
 
     # --- a prescribed-wavefront run ----------------------------------------------------------
     @property

@@ -13,6 +13,8 @@ Files:
                   ``montecarlo`` and ``invert`` call
 - ``montecarlo``  ``surfvar montecarlo``: the Monte Carlo check of a run directory
 - ``compare``     ``surfvar compare``: OpticStudio exports re-traced and tabulated
+- ``check``       ``surfvar check``: a measured map against a run (exit 0 pass, 4 fail)
+- ``spec``        ``surfvar spec``: the specification sheet of a run (spec.html, spec.md)
 - ``import_``     ``surfvar import`` (``import`` is a Python keyword)
 - ``__main__``    ``python -m surfvar.cli``
 
@@ -30,6 +32,6 @@ from __future__ import annotations
 
 from .common import app, console, fmt, main
 
-from . import trace, plugins, analyze, invert, report, montecarlo, compare, import_  # noqa: E402,F401
+from . import trace, plugins, analyze, invert, report, montecarlo, compare, check, spec, import_  # noqa: E402,F401
 
 __all__ = ["app", "console", "fmt", "main"]

@@ -24,6 +24,9 @@ Files
 ``footprint``    ``beam_footprints``: every field's beam outline on a surface with its clear aperture
 ``forward``      ``forward_pv``: PV per field of the band surfaces (forward check) against W
 ``zernike``      ``zernike_bars``: Noll coefficients of the upper and lower surfaces, fitted to a map
+``check``        ``check_residual``: a measured map's residual and its margin to a band's envelope
+                 (``surfvar check``)
+``spec``         ``spec_sheet``: the specification sheet of a run (spec.html, spec.md, its figure)
 ``html``         ``run_report``: the report page of an analysis run (figures embedded);
                  ``html_report``: a generic page listing figures and key numbers
 
@@ -33,6 +36,7 @@ and is re-exported here.
 from __future__ import annotations
 
 # the column tuples and style constants stay importable from here, outside __all__ as before
+from .check import check_residual
 from .common import DIVERGING, DPI, PUPIL_PIXELS, SEQUENTIAL  # noqa: F401
 from .footprint import beam_footprints, surface_clear_aperture  # noqa: F401
 from .forward import forward_pv
@@ -48,5 +52,5 @@ from .zernike import fit_zernike, zernike_bars  # noqa: F401
 __all__ = [
     "layout_yz", "layout_geometry", "wavefront_map", "field_rms_map", "variation_maps", "read_map_grid",
     "sweep_curve", "invert_maps", "pupil_area_weights", "pv_histograms", "pv_compare", "montecarlo_figures",
-    "html_report", "run_report", "beam_footprints", "forward_pv", "zernike_bars", "DPI",
+    "html_report", "run_report", "beam_footprints", "forward_pv", "zernike_bars", "check_residual", "DPI",
 ]
