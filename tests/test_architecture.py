@@ -58,6 +58,13 @@ LAYER_OF = {
     "surfvar.importing": "model",
     "surfvar.registry": "model",
     "surfvar.samples": "model",
+    # shop formats: the grid model and the Grid Sag / CODE V INT / CSV readers and writers are
+    # model-layer I/O (the shapes and the importers use them); reading a run directory's bands
+    # needs the error surfaces of the analysis
+    "surfvar.shop.*": "model",
+    "surfvar.shop.run_maps": "analysis",
+    # `surfvar check` traces the measured surface and reads the run's bands and classes
+    "surfvar.shop.check": "analysis",
     "surfvar.sample_systems.*": "model",     # data only (inside a built wheel)
     # the plugin contract (bases, solvers, the error surface): documented as the only surfvar
     # module a plugin imports (docs/plugins.md)
@@ -72,8 +79,6 @@ LAYER_OF = {
     "surfvar.compare": "analysis",
     "surfvar.zemax_conventions": "analysis",
     "surfvar.raycompare": "analysis",
-    # shop formats, measured maps and `surfvar check` (issue 23): they read run directories and trace
-    "surfvar.shop.*": "analysis",
     "surfvar.plots.*": "report",
     "surfvar": "facade",
     "surfvar.cli.*": "cli",

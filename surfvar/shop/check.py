@@ -192,29 +192,12 @@ def _removed(alignment) -> str:
             "none": "nothing removed (piston counts)"}.get(str(alignment), f"alignment {alignment}")
 
 
-class _GridSag:
-    """A bicubic-spline sag overlay (mm) on a regular local grid: the measured residual as the
-    tracer's error part (sag and analytic gradient of the same spline)."""
-
-    base_curvature = 0.0
-    base_conic = 0.0
-    is_base_conic_exact = False
-
-    def __init__(self, smap: SurfaceMap):
-        from scipy.interpolate import RectBivariateSpline
-
-        self._s = RectBivariateSpline(smap.y, smap.x, smap.z, kx=3, ky=3, s=0)
-
-    def sag(self, x, y):
-        return self._s.ev(np.asarray(y, float), np.asarray(x, float))
-
-    def sag_gradient(self, x, y):
-        x, y = np.asarray(x, float), np.asarray(y, float)
-        return self._s.ev(y, x), self._s.ev(y, x, dy=1), self._s.ev(y, x, dx=1)
-
-
 def _overlay(smap: SurfaceMap):
-    return _GridSag(smap)
+    """The measured residual as the error part of surface k: a Grid Sag overlay on a plane (the
+    bicubic Hermite interpolant of OpticStudio's Grid Sag surface, analytic gradient)."""
+    from ..shapes import GridSagShape, Plane
+
+    return GridSagShape(Plane(), smap)
 
 
 def check(run_dir, measured, band: str | None = None, surface=None, units: str | None = None,
@@ -294,7 +277,7 @@ def check(run_dir, measured, band: str | None = None, surface=None, units: str |
     GX, GY = np.meshgrid(loc.x, loc.y)
     zl = loc.z - plane(GX, GY)
     holes = int(np.count_nonzero(~np.isfinite(zl)))
-    overlay = _overlay(SurfaceMap(loc.x, loc.y, fill_nearest(zl), loc.meta))
+    overlay = _overlay(SurfaceMap(loc.x, loc.y, fill_nearest(zl), meta=loc.meta))
     from ..analysis.engine import evaluate
 
     ev = evaluate(setup, overlay)
@@ -323,7 +306,7 @@ def check(run_dir, measured, band: str | None = None, surface=None, units: str |
     # 3. the class
     gx = X[0]
     gy = Y[:, 0]
-    cv = class_value(bd, SurfaceMap(gx, gy, res, {"what": "measured residual on the footprint grid"}))
+    cv = class_value(bd, SurfaceMap(gx, gy, res, meta={"what": "measured residual on the footprint grid"}))
 
     notes = []
     if unbounded:

@@ -204,4 +204,4 @@ def read_csv_map(path, units: str | None = None, wavelength_um: float | None = N
     meta = {"format": "csv-points" if is_header else "csv-matrix", "source": str(p), "located": located,
             "unit_in_file": file_unit, "unit": _UNIT_ALIASES[unit.lower()], "wavelength_um": wl,
             "pixel_mm": [float(x[1] - x[0]), float(y[1] - y[0])]}
-    return SurfaceMap(x, y, z * scale, meta)
+    return SurfaceMap(x, y, z * scale, meta=meta)

@@ -112,29 +112,29 @@ def read_csv(p, units, wavelength_um, pixel_mm):
 
 
 def _read_grid_sag(p: Path) -> SurfaceMap:
-    try:
-        from .gridsag import read_grid_sag
-    except ImportError:
-        raise InputError(f"{p}: reading Zemax Grid Sag files needs surfvar.shop.gridsag (issue 23, part A)") from None
+    from .gridsag import read_grid_sag
+
     m = read_grid_sag(p)
-    meta = dict(getattr(m, "meta", {}) or {})
-    meta.setdefault("format", "grid-sag")
-    meta.setdefault("source", str(p))
-    meta["located"] = True
-    return SurfaceMap(m.x, m.y, m.z, meta)
+    return SurfaceMap(m.x, m.y, m.z, m.zx, m.zy, m.zxy, meta={**m.meta, "located": True})
 
 
 def _read_int(p: Path, pixel_mm) -> SurfaceMap:
-    try:
-        from .codev_int import read_int
-    except ImportError:
-        raise InputError(f"{p}: reading CODE V INT files needs surfvar.shop.codev_int (issue 23, part A)") from None
+    """A CODE V INT grid: placed by its ``! surfvar extent_mm:`` comment when it has one (and no
+    ``--pixel`` is given), else a grid of step ``pixel_mm`` centred on the map centre."""
+    from .codev_int import read_int
+
     if pixel_mm is None:
-        raise InputError(f"{p}: a CODE V INT file has no lateral scale; give the grid step with --pixel MM")
-    m = read_int(p, pixel_mm=pixel_mm) if "pixel_mm" in read_int.__code__.co_varnames else read_int(p)
-    meta = dict(getattr(m, "meta", {}) or {})
-    meta.update(format="codev-int", source=str(p), located=False)
-    return SurfaceMap(m.x, m.y, m.z, meta)
+        try:
+            m = read_int(p)
+        except InputError as exc:
+            if "extent" not in str(exc):
+                raise
+            raise InputError(f"{p}: a CODE V INT file has no lateral scale; give the grid step with --pixel MM") from None
+        return SurfaceMap(m.x, m.y, m.z, meta={**m.meta, "located": True})
+    m = read_int(p, extent=(-1.0, 1.0, -1.0, 1.0))
+    x = (np.arange(m.nx) - (m.nx - 1) / 2.0) * float(pixel_mm)
+    y = (np.arange(m.ny) - (m.ny - 1) / 2.0) * float(pixel_mm)
+    return SurfaceMap(x, y, m.z, meta={**m.meta, "located": False, "pixel_mm": [float(pixel_mm)] * 2})
 
 
 def _matrix(pl: Placement) -> np.ndarray:
@@ -214,7 +214,7 @@ def resample_local(m: SurfaceMap, pl: Placement, default_centre, bounds, step: f
     gy = gy0 + s * np.arange(ny)
     X, Y = np.meshgrid(gx, gy)
     Z = sample(m, pl, default_centre, X, Y)
-    return SurfaceMap(gx, gy, Z, {**m.meta, "placement": pl.describe(), "located": True})
+    return SurfaceMap(gx, gy, Z, meta={**m.meta, "placement": pl.describe(), "located": True})
 
 
 def placed_extent(m: SurfaceMap, pl: Placement, default_centre):

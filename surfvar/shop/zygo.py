@@ -103,7 +103,7 @@ def read_metropro(path, pixel_mm: float | None = None) -> SurfaceMap:
     wl = raw.get("wavelength_in")
     meta = {"format": "metropro", "source": str(p), "located": False, "pixel_mm": [px, py],
             "wavelength_um": float(wl) * 1e6 if wl else None, "unit_in_file": unit}
-    return SurfaceMap(x, y, z_file[::-1].copy(), meta)
+    return SurfaceMap(x, y, z_file[::-1].copy(), meta=meta)
 
 
 def _attr(attrs, name, default=None):
@@ -201,4 +201,4 @@ def read_datx(path, pixel_mm: float | None = None) -> SurfaceMap:
     x, y = _grid(nx, ny, px, py)
     meta = {"format": "datx", "source": str(p), "located": False, "pixel_mm": [px, py],
             "wavelength_um": float(wl_m) * 1e6 if wl_m else None, "unit_in_file": unit}
-    return SurfaceMap(x, y, z_file[::-1].copy(), meta)
+    return SurfaceMap(x, y, z_file[::-1].copy(), meta=meta)
