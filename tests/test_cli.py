@@ -23,7 +23,7 @@ import yaml
 from surfvar.cli import app, fmt
 from surfvar.cli.common import ProgressBars
 
-COMMANDS = ["trace", "plugins", "analyze", "invert", "report", "montecarlo", "compare", "import"]
+COMMANDS = ["trace", "plugins", "analyze", "invert", "report", "montecarlo", "compare", "check", "spec", "import"]
 
 
 def test_each_command_lives_in_its_own_module_in_help_order():
