@@ -233,19 +233,26 @@ def test_misregistered_or_wrong_units_refused(run, tmp_path):
     assert r.returncode == 2
     msg = r.stderr.strip()
     assert "covers" in msg and "footprint" in msg and "Traceback" not in r.stderr and len(msg.splitlines()) == 1
+    from surfvar.errors import InputError
+    from surfvar.shop.check import check
+
     # heights in nm written as if in mm (unitflag 0): 12 mm of "figure error"
     big = write_grid_sag(tmp_path / "nm_as_mm.DAT", lambda x, y: tuple(v if v is None else v * 1e6 for v in f(x, y)), c)
-    r = cli(run["dir"], big)
-    assert r.returncode == 2 and "unit" in r.stderr and "Traceback" not in r.stderr
+    with pytest.raises(InputError, match="height unit") as exc:
+        check(run["dir"], big)
+    assert exc.value.exit_code == 2
     # a CSV in mm read as nm: picometres
     X, Y = np.meshgrid(np.arange(-60, 60.5, 1.0) + c[0], np.arange(-60, 60.5, 1.0) + c[1])
     z = f(X, Y)[0]
     csv = tmp_path / "mm.csv"
-    csv.write_text("x_mm,y_mm,z\n" + "\n".join(f"{float(a)!r},{float(b)!r},{float(v)!r}" for a, b, v in zip(X.ravel(), Y.ravel(), z.ravel())))
-    r = cli(run["dir"], csv, "--units", "nm")
-    assert r.returncode == 2 and "unit" in r.stderr
+    csv.write_text("x_mm,y_mm,z\n" + "\n".join(f"{float(a)!r},{float(b)!r},{float(v)!r}" for a, b, v in
+                                                zip(X.ravel(), Y.ravel(), z.ravel())))
+    with pytest.raises(InputError, match="height unit"):
+        check(run["dir"], csv, units="nm")
+    with pytest.raises(InputError, match="unit is not stated"):
+        check(run["dir"], csv)
     # and with the right unit the same file passes
-    assert cli(run["dir"], csv, "--units", "mm").returncode == 0
+    assert check(run["dir"], csv, units="mm").passed
 
 
 @pytest.mark.truth("law: Fermat's principle, a small sag error e changes each ray's path by g·e to first order")

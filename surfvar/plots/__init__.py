@@ -45,6 +45,7 @@ from .invert import INVERT_COLUMNS, invert_maps, pupil_area_weights  # noqa: F40
 from .layout import FIELD_COLOURS, MAX_LAYOUT_FIELDS, layout_geometry, layout_yz  # noqa: F401
 from .maps import VARIATION_COLUMNS, read_map_grid, variation_maps  # noqa: F401
 from .montecarlo import montecarlo_figures, pv_compare, pv_histograms
+from .spec import spec_sheet
 from .sweep import SWEEP_COLUMNS, sweep_curve  # noqa: F401
 from .wavefront import field_rms_map, wavefront_map
 from .zernike import fit_zernike, zernike_bars  # noqa: F401
@@ -52,5 +53,5 @@ from .zernike import fit_zernike, zernike_bars  # noqa: F401
 __all__ = [
     "layout_yz", "layout_geometry", "wavefront_map", "field_rms_map", "variation_maps", "read_map_grid",
     "sweep_curve", "invert_maps", "pupil_area_weights", "pv_histograms", "pv_compare", "montecarlo_figures",
-    "html_report", "run_report", "beam_footprints", "forward_pv", "zernike_bars", "check_residual", "DPI",
+    "html_report", "run_report", "beam_footprints", "forward_pv", "zernike_bars", "check_residual", "spec_sheet", "DPI",
 ]
