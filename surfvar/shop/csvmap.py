@@ -68,6 +68,17 @@ def _number(tok: str, where: str) -> float:
     return v
 
 
+def _is_number(tok: str) -> bool:
+    t = tok.strip()
+    if t == "" or t.lower() in ("nan", "na", "nodata"):
+        return True
+    try:
+        float(t)
+    except ValueError:
+        return False
+    return True
+
+
 def _regular(values: np.ndarray, name: str, where: str) -> np.ndarray:
     """The regular grid (increasing) the coordinate values lie on."""
     u = np.unique(values)
@@ -115,7 +126,7 @@ def read_csv_map(path, units: str | None = None, wavelength_um: float | None = N
         wl = _number(header["wavelength_um"][0], f"{p}:{header['wavelength_um'][1]}")
     first_line, first = body[0]
     tokens = [t.strip() for t in _split(first)]
-    is_header = any(re.search(r"[A-Za-z]", t) and t.lower() not in ("nan", "na", "nodata") for t in tokens)
+    is_header = any(not _is_number(t) for t in tokens)
     file_unit = None
     if is_header:
         names = [t.lower() for t in tokens]
