@@ -13,7 +13,7 @@ def check_residual(result, path) -> Path:
     """Two panels over the beam footprint (local x, y, mm): left, the measured residual (µm, piston
     and tilt removed as the band aligns them); right, its margin to the envelope,
     ``min(upper − residual, residual − lower)`` (µm; negative = outside), with the excursions
-    outlined and marked in black. ``result``: a :class:`surfvar.shop.check.CheckResult`."""
+    outlined in black and the largest excess starred. ``result``: a :class:`surfvar.shop.check.CheckResult`."""
     X, Y, mask = result.grid
     d = result.to_dict()
     r = result.residual_mm * 1e3
@@ -34,10 +34,17 @@ def check_residual(result, path) -> Path:
         colorbar(fig, im2, ax2, "margin to the envelope (µm; < 0 outside)")
         out = mask & (margin < 0)
         if out.any():
-            ax2.contour(X, Y, np.where(mask, margin, np.nan), levels=[0.0], colors="k", linewidths=1.0)
+            from matplotlib.lines import Line2D
+
+            mz = np.where(mask, margin, np.nan)
+            i = np.unravel_index(np.nanargmin(mz), mz.shape)
             for ax in (ax1, ax2):
-                ax.plot(X[out], Y[out], "x", color="k", ms=2.5, mew=0.6, label="outside the envelope")
-            ax1.legend(loc="lower right", fontsize=7, framealpha=0.8)
+                ax.contour(X, Y, mz, levels=[0.0], colors="k", linewidths=1.1)
+                ax.plot([X[i]], [Y[i]], "*", color="k", ms=11, mec="w", mew=0.8)
+            fig.legend(handles=[Line2D([], [], color="k", lw=1.1, label="edge of the excursions (outside beyond it)"),
+                                Line2D([], [], color="k", marker="*", ls="", ms=9,
+                                       label=f"largest excess {fmt(-mz[i], 3)} µm")],
+                       loc="outside lower center", ncol=2, fontsize=8, frameon=False)
         verdict = ("inside the envelope" if d["inside_envelope"] else
                    f"outside by up to {fmt(d['max_excess_um'], 3)} µm at {d['excursion_points']} grid points")
         ax2.set_title(f"margin to the band's envelope: {verdict}", fontsize=9)
