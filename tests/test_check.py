@@ -347,3 +347,23 @@ def test_orientation_and_placement(tmp_path):
         np.testing.assert_allclose(got, fz(py, -px), atol=1e-8, err_msg=name)
         got = sample(m, Placement(flip_x=True, negate=True), c, px + c[0], py + c[1])
         np.testing.assert_allclose(got, -fz(-px, py), atol=1e-8, err_msg=name)
+
+
+@pytest.mark.slow
+@pytest.mark.truth("law: within t0 passes; closed form: a 1 µm astigmatism is ~2 µm of wavefront (the full-size "
+                   "analysis of the README, 35 fields x 45x45 rays)")
+def test_full_size_two_mirror(tmp_path):
+    import surfvar
+    from surfvar.shop.check import check
+
+    out = tmp_path / "run"
+    surfvar.analyze("two-mirror", surface=3, threshold=0.6, bands=[BAND], run_dir=out)
+    s = yaml.safe_load((out / "summary.yaml").read_text())
+    fp = s["footprint"]
+    r = {"dir": out, "t0_mm": s["bands"][0]["stats"]["constant_tolerance_t0_um"] * 1e-3, "cx": fp["cx"],
+         "cy": fp["cy"], "R": fp["radius"]}
+    ok = check(out, write_grid_sag(tmp_path / "s.DAT", smooth(r, 0.3 * r["t0_mm"]), (r["cx"], r["cy"]))).to_dict()
+    assert ok["inside_envelope"] and ok["pass"] and len(ok["fields"]) == 35
+    assert ok["min_margin_um"] > 0.3 * r["t0_mm"] * 1e3
+    bad = check(out, write_grid_sag(tmp_path / "a.DAT", astig(r, 1e-3), (r["cx"], r["cy"]))).to_dict()
+    assert not bad["inside_envelope"] and not bad["pass"] and bad["worst_pv_waves"] > 2.0
