@@ -212,7 +212,10 @@ def check(run_dir, measured, band: str | None = None, surface=None, units: str |
     mpath = Path(measured)
     summary, system = load_run(run)
     inp = summary["inputs"]
-    k = int(inp["surface"])
+    try:
+        k = int(inp["surface"])
+    except (TypeError, ValueError):
+        raise InputError(f"{run}/summary.yaml: inputs.surface {inp.get('surface')!r}: check reads one-surface runs") from None
     label = inp.get("surface_label") or ""
     if surface is not None and str(surface) not in (str(k), label):
         raise InputError(f"{run}: the run analysed surface {k} ({label}), not {surface}")
