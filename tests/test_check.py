@@ -367,3 +367,21 @@ def test_full_size_two_mirror(tmp_path):
     assert ok["min_margin_um"] > 0.3 * r["t0_mm"] * 1e3
     bad = check(out, write_grid_sag(tmp_path / "a.DAT", astig(r, 1e-3), (r["cx"], r["cy"]))).to_dict()
     assert not bad["inside_envelope"] and not bad["pass"] and bad["worst_pv_waves"] > 2.0
+
+
+@pytest.mark.truth("round trip: surfvar export's worst admissible error of field 1, checked as a measured map, traces "
+                   "to the PV the analysis recorded for it")
+def test_exported_worst_error_checks_back(run, tmp_path):
+    from surfvar.shop.check import check
+    from surfvar.shop.export import export_run
+
+    export_run(run["dir"], tmp_path / "shop", "grid-sag", check=False)
+    f1 = next((tmp_path / "shop").glob("*_worst_f1.DAT"))
+    d = check(run["dir"], f1).to_dict()
+    want = run["summary"]["bands"][0]["forward_check"][0]
+    assert (d["fields"][0]["field_x"], d["fields"][0]["field_y"]) == (want["field_x"], want["field_y"])
+    assert d["fields"][0]["pv_waves"] == pytest.approx(want["pv_waves"], abs=1e-4)
+    assert d["pass"]
+    # the worst error touches the envelope; the check's uniform-area piston/tilt fit differs from the
+    # analysis' (orthogonal over the ray hits) by a fraction of a nanometre, so it may cross by that much
+    assert d["max_excess_um"] < 0.02 * run["t0_mm"] * 1e3
