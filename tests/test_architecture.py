@@ -65,6 +65,8 @@ LAYER_OF = {
     "surfvar.shop.*": "model",
     "surfvar.shop.run_maps": "analysis",
     "surfvar.shop.export": "analysis",
+    # `surfvar check` traces the measured surface and reads the run's bands and classes
+    "surfvar.shop.check": "analysis",
     "surfvar.sample_systems.*": "model",     # data only (inside a built wheel)
     # the plugin contract (bases, solvers, the error surface): documented as the only surfvar
     # module a plugin imports (docs/plugins.md)

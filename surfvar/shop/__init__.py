@@ -1,5 +1,5 @@
 """Shop formats: sag maps on grids, the files OpticStudio, CODE V and a shop's metrology read, and
-the run directory's maps and worst errors on such grids.
+the run directory's maps and worst errors on such grids; measured maps and ``surfvar check``.
 
 Files:
 
@@ -10,8 +10,14 @@ Files:
 - ``csvgrid``   the CSV grid ``surfvar export`` writes (a header of ``#`` lines, then x_mm, y_mm, z_um)
 - ``run_maps``  a run directory's maps and worst admissible errors as SurfaceMaps (``band_maps``):
                 the one module that reads band dictionaries for export (analysis layer)
+- ``zygo``      measured maps from Zygo interferometers: MetroPro ``.dat`` (through
+                SurfaceTopography) and Mx ``.datx`` (h5py); the optional extra ``surfvar[shop]``
+- ``csvmap``    measured maps in CSV (points with a header, or a matrix)
+- ``measured``  ``read_measured`` (any of the formats above) and ``Placement`` in the local frame
+- ``check``     ``check``: a measured map against a run's envelope, real rays and class;
+                ``class_value`` (analysis layer)
 
 The readers and writers are model-layer I/O (no tracing); the formats are described in
-docs/formats-shop.md. Nothing is imported here, so that ``surfvar.shapes`` can use
-``surfvar.shop.grid`` without loading the rest.
+docs/formats-shop.md and docs/checking.md. Nothing is imported here, so that ``surfvar.shapes``
+can use ``surfvar.shop.grid`` without loading the rest.
 """
