@@ -40,8 +40,9 @@ TRUTH_KINDS = ("closed form", "OpticStudio export", "peer programs", "published 
 ALLOWED_SKIPS = [
     (r"pip could not build the example package", 1, "needs network access to build a wheel"),
     (r"no OpenBLAS with thread controls", 1, "depends on the BLAS numpy was built with"),
-    (r"optional extra surfvar\[glass\] \(refractiveindex\) not installed", 8,
-     "the README's test command does not install the glass extra (tests/test_glass_sources.py)"),
+    (r"optional extra surfvar\[glass\] \(refractiveindex\) not installed", 9,
+     "the README's test command does not install the glass extra (tests/test_glass_sources.py, "
+     "tests/test_glass_legacy.py)"),
 ]
 
 

@@ -18,6 +18,9 @@ Layout (all files written atomically)::
     RUN_DIR/figures/*.png                      figures (analyze, montecarlo and report write them; names:
                                                SYSTEM_FIGURES, BAND_FIGURES, MONTECARLO_FIGURES, RUN_FIGURES)
     RUN_DIR/report.html                        the report page of ``surfvar report``
+    RUN_DIR/check/<map>_<key>.png              the figure of ``surfvar check`` for a measured map
+    RUN_DIR/spec.html, spec.md                 the specification sheet (``surfvar spec``)
+    RUN_DIR/figures/spec_frame.png             its figure (local frame, footprint, aperture)
 
 ``<key>`` is a band's :attr:`~surfvar.analysis.bands.Band.key` (``slope_0_2``, ...). A prescribed-
 wavefront run (``surfvar invert -o DIR``) is another kind of directory: ``invert.yaml``,
@@ -72,6 +75,10 @@ MONTECARLO_FIGURES = ("{key}_trials", "{key}_vs_traditional")
 #: figures of the whole run
 RUN_FIGURES = ("sweep", "traditional_trials")
 _KEY = r"(?:slope|frequency)_[0-9p.e+-]+_(?:[0-9p.e+-]+|inf)"
+
+CHECK = "check"
+SPEC_HTML = "spec.html"
+SPEC_MD = "spec.md"
 
 
 #: Longest name :func:`safe_name` returns (room for suffixes within common 255-byte limits).
@@ -293,7 +300,8 @@ class RunDir:
         * ``sweep.png`` when the run has one band (the report draws it for two or more);
         * with other inputs than ``previous_hash`` (the summary.yaml found before writing) or a
           montecarlo.yaml made for other inputs: the Monte Carlo (montecarlo.yaml, ``montecarlo/``,
-          its figures) and every figure (the report redraws the current run's).
+          its figures); with other inputs also every figure (the report redraws the current
+          run's), the specification sheet (spec.html, spec.md, its figure) and ``check/``'s figures.
         """
         import yaml
 
@@ -324,6 +332,11 @@ class RunDir:
             out += self.montecarlo_files()
         if other_run:
             out += figs
+            # what `surfvar check` and `surfvar spec` made from the other run's bands
+            out += [q for q in (self.spec_html, self.spec_md, self.figure("spec_frame")) if q.is_file()]
+            chk = self.root / CHECK
+            if chk.is_dir():
+                out += sorted(q for q in chk.glob("*.png") if q.is_file())
         else:
             mine = {p for k in keys for p in self.band_figures(k)}
             for p in figs:
@@ -334,6 +347,19 @@ class RunDir:
                 out.append(self.sweep_figure)
         seen: set = set()
         return [p for p in out if not (p in seen or seen.add(p))]
+
+    # --- checking a measured part and the specification sheet -------------------------------
+    def check_figure(self, name: str) -> Path:
+        """``check/<name>.png``: the figure ``surfvar check`` draws for a measured map."""
+        return self.root / CHECK / f"{_component(name, 'check figure name')}.png"
+
+    @property
+    def spec_html(self) -> Path:
+        return self.root / SPEC_HTML
+
+    @property
+    def spec_md(self) -> Path:
+        return self.root / SPEC_MD
 
     # --- a prescribed-wavefront run ----------------------------------------------------------
     @property

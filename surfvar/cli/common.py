@@ -30,7 +30,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="Freeform-optics surface tolerancing: import, trace, analyze, verify.")
 
 GLASS_FALLBACK_HELP = "none | model: the nd/vd of a Zemax GLAS line for an unknown glass (noted)."
-GLASS_SUBSTITUTE_HELP = "none | successor | other-catalog | both: replace a glass the catalogs lack (noted)."
+GLASS_SUBSTITUTE_HELP = "none | successor | other-catalog | both: replace a glass no source has (noted)."
 
 
 def console(stderr: bool = False, min_width: int = 100, soft_wrap: bool = False):

@@ -25,6 +25,9 @@ Files
 ``forward``      ``forward_pv``: PV per field of the band surfaces or worst errors (forward check) against W
 ``sense``        ``surface_sense_sketch``: the analyzed surface's local frame, light and material side
 ``zernike``      ``zernike_bars``: Noll coefficients of the upper and lower surfaces, fitted to a map
+``check``        ``check_residual``: a measured map's residual and its margin to a band's envelope
+                 (``surfvar check``)
+``spec``         ``spec_sheet``: the specification sheet of a run (spec.html, spec.md, its figure)
 ``html``         ``run_report``: the report page of an analysis run (figures embedded);
                  ``html_report``: a generic page listing figures and key numbers
 
@@ -34,6 +37,7 @@ and is re-exported here.
 from __future__ import annotations
 
 # the column tuples and style constants stay importable from here, outside __all__ as before
+from .check import check_residual
 from .common import DIVERGING, DPI, PUPIL_PIXELS, SEQUENTIAL  # noqa: F401
 from .footprint import beam_footprints, surface_clear_aperture  # noqa: F401
 from .forward import forward_pv
@@ -43,6 +47,7 @@ from .layout import FIELD_COLOURS, MAX_LAYOUT_FIELDS, layout_geometry, layout_yz
 from .maps import VARIATION_COLUMNS, read_map_grid, variation_maps  # noqa: F401
 from .montecarlo import montecarlo_figures, pv_compare, pv_histograms
 from .sense import surface_sense_sketch
+from .spec import spec_sheet
 from .sweep import SWEEP_COLUMNS, sweep_curve  # noqa: F401
 from .wavefront import field_rms_map, wavefront_map
 from .zernike import fit_zernike, zernike_bars  # noqa: F401
@@ -50,5 +55,6 @@ from .zernike import fit_zernike, zernike_bars  # noqa: F401
 __all__ = [
     "layout_yz", "layout_geometry", "wavefront_map", "field_rms_map", "variation_maps", "read_map_grid",
     "sweep_curve", "invert_maps", "pupil_area_weights", "pv_histograms", "pv_compare", "montecarlo_figures",
-    "html_report", "run_report", "beam_footprints", "forward_pv", "zernike_bars", "surface_sense_sketch", "DPI",
+    "html_report", "run_report", "beam_footprints", "forward_pv", "zernike_bars", "surface_sense_sketch", "check_residual", "spec_sheet",
+    "DPI",
 ]
