@@ -23,7 +23,6 @@ import yaml
 
 LENSES = Path(__file__).resolve().parents[2] / "shared" / "lenses"
 MIRROR = LENSES / "optiland" / "mirror.seq"
-COOKE = LENSES / "pyzdde" / "Cooke_40_degree_field.zmx"
 FAST = ["--fields", "0,0", "--pupil", "polar:12x8", "--terms", "15"]
 CLI = [sys.executable, "-m", "surfvar.cli"]
 
@@ -183,11 +182,14 @@ def test_an_untitled_seq_is_named_after_its_file_and_one_field_is_singular(tmp_p
     assert head.startswith("mirror surface 1") and "1 field × 97 rays" in head and "1 fields" not in head
 
 
-@pytest.mark.skipif(not COOKE.is_file(), reason=f"{COOKE} not found (../shared/lenses)")
 def test_glass_substitution_is_said_once_and_never_as_a_raw_warning(tmp_path):
-    r = run_cli(["trace", COOKE, "--glass-substitute", "successor", "--fields", "0,0"], tmp_path)
+    """LASF9 (an obsolete SCHOTT glass no source has) replaced by its successor: the importer's
+    summary, its per-glass note and its Python warning all say it; the command prints it once."""
+    from test_glass_sources import _zmx
+
+    r = run_cli(["trace", _zmx(tmp_path, g1="LASF9"), "--glass-substitute", "successor", "--fields", "0,0"], tmp_path)
     assert r.returncode == 0, r.stderr
     assert "Warning" not in r.stderr and "warnings.warn" not in r.stderr and ".py:" not in r.stderr
-    said = [ln for ln in r.stderr.splitlines() if "SK16" in ln]
-    assert len(said) == 1 and said[0].startswith("warning: GLASS SUBSTITUTION:")
-    assert "SK16 (obsolete SCHOTT, nd 1.62041" in said[0] and "N-SK16 (nd 1.62041" in said[0]
+    said = [ln for ln in r.stderr.splitlines() if "LASF9" in ln]
+    assert len(said) == 1 and said[0].startswith("warning: GLASS SUBSTITUTION:"), r.stderr
+    assert "LASF9 -> N-LASF9" in said[0] and "successor" in said[0]
