@@ -154,22 +154,31 @@ def sample_band(model: OverlayModel, seed: int, tag: int, block: int):
     return A, acc, scale
 
 
-def class_pv(ctx: RayContext, model: OverlayModel, tr, threshold: float, accepted=None) -> tuple[np.ndarray, int]:
-    """PV (waves) per trial and field on the class's reference, and the number of exact LPs.
+def class_pv(ctx: RayContext, model: OverlayModel, tr, threshold: float, accepted=None, fields: str = "deciding",
+             solver: str = "exchange") -> tuple[np.ndarray, int]:
+    """PV (waves) per trial and field on the class's reference, and the number of exact best-tilt
+    minimizations.
 
     ``fixed``: the PV to the nominal reference spheres. ``best-tilt``: each field's OPL less its
     weighted least-squares piston and tilt over the pupil (an upper bound of the best-tilt PV),
-    replaced by the exact minimum over the tilt (:func:`surfvar.analysis.guarantee.best_tilt_pv`,
-    a linear programme) wherever the bound exceeds ``threshold`` — so pass/fail is exact — and,
-    for the ``accepted`` trials, in as many fields as it takes to make the worst-field PV exact
-    (fields in decreasing order of their bound until the next bound is below the worst exact
-    value). The other fields keep the bound. NaN: a ray was lost.
+    replaced by the exact minimum over the tilt wherever the bound exceeds ``threshold`` — so
+    pass/fail is exact — and, for the ``accepted`` trials, in as many fields as it takes to make
+    the worst-field PV exact (fields in decreasing order of their bound until the next bound is
+    below the worst exact value). The other fields keep the bound. ``fields="all"``: the exact
+    minimum in every field. NaN: a ray was lost.
+
+    ``solver``: ``"exchange"`` (:func:`.besttilt.best_tilt_pv_rows`, all rows of a step at once,
+    certified, the LP where the certificate fails) or ``"lp"`` (one linear programme per field,
+    :func:`surfvar.analysis.guarantee.best_tilt_pv`: the reference the exchange is tested
+    against).
     """
     d = model.envelope
     if d["reference"] == "fixed":
         return tr.pv["fixed"].copy(), 0
-    from ..guarantee import best_tilt_pv
-
+    if solver not in ("exchange", "lp"):
+        raise InputError(f"best-tilt solver {solver!r}: choose exchange or lp")
+    if fields not in ("deciding", "all"):
+        raise InputError(f"exact fields {fields!r}: choose deciding or all")
     F, R = ctx.F, ctx.R
     nb = tr.T_fixed.shape[0]
     T = tr.T_fixed.reshape(nb * F, R)
@@ -182,24 +191,47 @@ def class_pv(ctx: RayContext, model: OverlayModel, tr, threshold: float, accepte
     lam = ctx.wavelength_mm
     exact = np.zeros(nb * F, bool)
 
-    def solve(i):
-        pv[i] = min(pv[i], best_tilt_pv(T[i], px, py) / lam)
-        exact[i] = True
+    def solve(rows):
+        rows = np.asarray(rows, np.intp)
+        if rows.size == 0:
+            return
+        if solver == "lp":
+            from ..guarantee import best_tilt_pv
 
-    for i in np.flatnonzero(np.isfinite(pv) & (pv > threshold)):
-        solve(i)
+            v = np.array([best_tilt_pv(T[i], px, py) for i in rows])
+        else:
+            from .besttilt import best_tilt_pv_rows
+
+            v = best_tilt_pv_rows(T[rows], px, py, hint=Tt[rows]).pv
+        pv[rows] = np.minimum(pv[rows], v / lam)
+        exact[rows] = True
+
+    finite = np.isfinite(pv)
+    if fields == "all":
+        solve(np.flatnonzero(finite))
+        return pv.reshape(nb, F), int(exact.sum())
+    solve(np.flatnonzero(finite & (pv > threshold)))
     n_lp = int(exact.sum())
-    for t in (np.flatnonzero(accepted) if accepted is not None else ()):
-        row = pv[t * F:(t + 1) * F]
-        if not np.all(np.isfinite(row)):
-            continue
-        best = -math.inf
-        for f in np.argsort(-row, kind="stable"):
-            i = t * F + int(f)
-            if pv[i] <= best:
-                break
-            if not exact[i]:
-                solve(i)
-                n_lp += 1
-            best = max(best, pv[i])
+    # the accepted trials' worst field, exact: in rounds, each trial's next field in decreasing
+    # order of its value, until that value is at most the trial's worst exact one
+    ts = [t for t in (np.flatnonzero(accepted) if accepted is not None else ())
+          if np.all(np.isfinite(pv[t * F:(t + 1) * F]))]
+    if not ts:
+        return pv.reshape(nb, F), n_lp
+    ts = np.array(ts, np.intp)
+    order = np.argsort(-pv.reshape(nb, F)[ts], axis=1, kind="stable")
+    best = np.full(ts.size, -math.inf)
+    live = np.ones(ts.size, bool)
+    for step in range(F):
+        idx = np.flatnonzero(live)
+        if idx.size == 0:
+            break
+        i = ts[idx] * F + order[idx, step]
+        stop = pv[i] <= best[idx]
+        live[idx[stop]] = False
+        idx, i = idx[~stop], i[~stop]
+        todo = i[~exact[i]]
+        solve(todo)
+        n_lp += int(todo.size)
+        best[idx] = np.maximum(best[idx], pv[i])
     return pv.reshape(nb, F), n_lp
