@@ -154,7 +154,9 @@ class RunDir:
         if not p.is_file():
             raise InputError(f"{self.root}: no {SUMMARY} (not a surfvar analysis run directory)")
         try:
-            return yaml.safe_load(p.read_text(encoding="utf-8"))
+            # libyaml's parser where PyYAML has it (the same safe constructor, ~8x faster on the
+            # megabytes of a guaranteed run's summary)
+            return yaml.load(p.read_text(encoding="utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
         except yaml.YAMLError as exc:
             raise InputError(f"{p}: not readable YAML ({exc})") from None
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from ...errors import AnalysisError, InputError
 from .blas import OneBlasThread
-from .constants import CHECK_RAYS, MODEL_SAG_TOL, MODEL_SLOPE_TOL
+from .constants import CHECK_RAYS, CHUNK, MODEL_SAG_TOL, MODEL_SLOPE_TOL, REFERENCES
 from .context import RayContext
 from .overlay import BatchedOverlay, OverlayModel
 
@@ -61,21 +61,29 @@ class BlockTrace:
     exact: np.ndarray
 
 
-def _local_hits(ctx: RayContext, model: OverlayModel, A: np.ndarray):
-    """Second-order surface model along every ray: hit parameter and sag gradient, (nb, N)."""
+def _local_hits(ctx: RayContext, model: OverlayModel, A: np.ndarray, r0: int = 0, r1: int | None = None):
+    """Second-order surface model along every ray: hit parameter and sag gradient, (nb, n) for the
+    rays ``r0:r1`` (default all; one matrix product for the block, else one per basis part on
+    the rays' columns)."""
     N = ctx.N
-    P = A @ model.stack                                   # (nb, 5N): one product for the block
-    E0, EX, EY, HX, HY = (P[:, i * N:(i + 1) * N] for i in range(5))
-    l, m = ctx.l, ctx.m
-    c0 = ctx.r0 - E0
-    c1 = ctx.c1 - (l * EX + m * EY)
-    c2 = -(ctx.s2 + 0.5 * (l * HX + m * HY))
+    r1 = N if r1 is None else r1
+    if r0 == 0 and r1 == N:
+        P = A @ model.stack                                   # (nb, 5N): one product for the block
+        E0, EX, EY, HX, HY = (P[:, i * N:(i + 1) * N] for i in range(5))
+    else:
+        S = model.stack
+        E0, EX, EY, HX, HY = (A @ S[:, i * N + r0:i * N + r1] for i in range(5))
+    rs = slice(r0, r1)
+    l, m = ctx.l[rs], ctx.m[rs]
+    c0 = ctx.r0[rs] - E0
+    c1 = ctx.c1[rs] - (l * EX + m * EY)
+    c2 = -(ctx.s2[rs] + 0.5 * (l * HX + m * HY))
     with np.errstate(invalid="ignore", divide="ignore"):
         root = np.sqrt(c1 * c1 - 4.0 * c2 * c0)
         delta = -2.0 * c0 / (c1 + np.copysign(root, c1))
-    t = ctx.t0 + delta
-    zx = ctx.sx0 + EX + delta * (ctx.hsx + HX)
-    zy = ctx.sy0 + EY + delta * (ctx.hsy + HY)
+    t = ctx.t0[rs] + delta
+    zx = ctx.sx0[rs] + EX + delta * (ctx.hsx[rs] + HX)
+    zy = ctx.sy0[rs] + EY + delta * (ctx.hsy[rs] + HY)
     return t, zx, zy, delta
 
 
@@ -102,18 +110,20 @@ def _spot_check(ctx: RayContext, model: OverlayModel, A, t, zx, zy, delta):
     return dz, ds
 
 
-def _after_k(ctx: RayContext, t, zx, zy, bad=None):
-    """The rays of a block of trials (flattened, trial-major) from their hits on surface k to the
-    image, all by the tracer: :func:`surfvar.tracer.interact` at k (move, apertures, reflection or
-    refraction), then :func:`surfvar.tracer.propagate`. ``t, zx, zy``: (nb, N) hit parameters and
-    sag gradients on k; ``bad``: (nb, N) rays whose intersection did not converge."""
+def _after_k(ctx: RayContext, t, zx, zy, bad=None, r0: int = 0, r1: int | None = None):
+    """The rays ``r0:r1`` (default all) of a block of trials (flattened, trial-major) from their
+    hits on surface k to the image, all by the tracer: :func:`surfvar.tracer.interact` at k
+    (move, apertures, reflection or refraction), then :func:`surfvar.tracer.propagate`.
+    ``t, zx, zy``: (nb, n) hit parameters and sag gradients on k; ``bad``: (nb, n) rays whose
+    intersection did not converge."""
     from ...tracer import RayState, index_after, interact, propagate
 
     system = ctx.system
     k = ctx.k
     nb = t.shape[0]
     b = ctx.before
-    x, y, z, l, m, n, opl = (np.tile(a, nb) for a in (b.x, b.y, b.z, b.l, b.m, b.n, b.opl))
+    rs = slice(r0, ctx.N if r1 is None else r1)
+    x, y, z, l, m, n, opl = (np.tile(a[rs], nb) for a in (b.x, b.y, b.z, b.l, b.m, b.n, b.opl))
     M = x.size
     status = np.zeros(M, np.int8)
     where = np.full(M, -1, np.int32)
@@ -126,25 +136,28 @@ def _after_k(ctx: RayContext, t, zx, zy, bad=None):
     return st
 
 
-def _pv_and_T(ctx: RayContext, st, nb: int):
+def _pv_and_T(ctx: RayContext, st, nb: int, f0: int = 0, f1: int | None = None):
     """PV per trial and field under every reference of :data:`REFERENCES`, the OPL to the fixed
-    spheres, lost rays and the valid mask (docs/montecarlo.md, "PV per field")."""
+    spheres, lost rays and the valid mask (docs/montecarlo.md, "PV per field"), for the rays of
+    fields ``f0:f1`` (default all) in ``st``."""
     from ...wavefront import opl_at_reference_components
 
-    F, R = ctx.F, ctx.R
+    R = ctx.R
+    fs = slice(f0, ctx.F if f1 is None else f1)
+    F = fs.stop - fs.start
     sh = (nb, F, R)
     x, y, z = st.x.reshape(sh), st.y.reshape(sh), st.z.reshape(sh)
     l, m, n = st.l.reshape(sh), st.m.reshape(sh), st.n.reshape(sh)
     T = st.opl.reshape(sh)
     V = st.valid.reshape(sh)
-    r = ctx.ref_radius[None, :, None]
+    r = ctx.ref_radius[fs][None, :, None]
     # chief: a sphere of the nominal radius centred on the trial's own chief-ray image point
     c = slice(0, 1)
     Tc = opl_at_reference_components(x[:, :, c], y[:, :, c], z[:, :, c], r, l[:, :, c], m[:, :, c], n[:, :, c],
                                      ctx.n_image, x, y, z, l, m, n, T)
     # fixed: the nominal reference spheres the analysis holds fixed (engine.evaluate's T)
-    C = ctx.ref_centre[None, :, None, :]
-    U = ctx.ref_direction[None, :, None, :]
+    C = ctx.ref_centre[fs][None, :, None, :]
+    U = ctx.ref_direction[fs][None, :, None, :]
     Tf = opl_at_reference_components(C[..., 0], C[..., 1], C[..., 2], r, U[..., 0], U[..., 1], U[..., 2],
                                      ctx.n_image, x, y, z, l, m, n, T)
     # centroid: the chief-referenced OPL less its area-weighted least-squares piston and tilt
@@ -185,12 +198,27 @@ def _trace_exact(ctx: RayContext, model: OverlayModel, A: np.ndarray):
     return _pv_and_T(ctx, st, nb)
 
 
-def trace_trials(ctx: RayContext, model: OverlayModel, A, method: str = "local") -> BlockTrace:
+def _field_chunks(ctx: RayContext, nb: int, chunk: int | None) -> list[tuple[int, int]]:
+    """Field ranges ``(f0, f1)`` of about ``chunk`` ray-trials each (whole fields; at least one)."""
+    F = ctx.F
+    if chunk is None:
+        return [(0, F)]
+    per = max(1, int(chunk) // max(1, nb * ctx.R))
+    return [(f0, min(F, f0 + per)) for f0 in range(0, F, per)]
+
+
+def trace_trials(ctx: RayContext, model: OverlayModel, A, method: str = "local",
+                 chunk: int | None = CHUNK) -> BlockTrace:
     """Trace trials (coefficient rows ``A``, shape (nb, p), mm) from the rays in front of k.
 
     ``method="local"``: the second-order surface model along each ray with the spot check and
     exact re-trace of any trial that fails it (docs/montecarlo.md, "Tracing"); ``"exact"``: the exact overlay
     for every trial (Newton iteration, :class:`BatchedOverlay`).
+
+    ``chunk``: the local path works through the block's rays a few fields at a time (about
+    ``chunk`` ray-trials, :data:`CHUNK`), so that the temporaries of the hit, the tracer's step
+    and the PV stay in the CPU cache; each ray's arithmetic is the same (``None``: all fields in
+    one pass, one matrix product for the block).
     """
     A = np.atleast_2d(np.asarray(A, float))
     nb = A.shape[0]
@@ -202,10 +230,29 @@ def trace_trials(ctx: RayContext, model: OverlayModel, A, method: str = "local")
         return BlockTrace(pv, lost, T, V, z, z.copy(), np.ones(nb, bool))
     if method != "local":
         raise InputError(f"trace method {method!r}: choose local or exact")
-    t, zx, zy, delta = _local_hits(ctx, model, A)
-    dz, ds = _spot_check(ctx, model, A, t, zx, zy, delta)
-    st = _after_k(ctx, t, zx, zy)
-    pv, lost, T, V = _pv_and_T(ctx, st, nb)
+    chunks = _field_chunks(ctx, nb, chunk)
+    if len(chunks) == 1:
+        t, zx, zy, delta = _local_hits(ctx, model, A)
+        dz, ds = _spot_check(ctx, model, A, t, zx, zy, delta)
+        st = _after_k(ctx, t, zx, zy)
+        pv, lost, T, V = _pv_and_T(ctx, st, nb)
+    else:
+        N, R = ctx.N, ctx.R
+        t, zx, zy, delta, T = (np.empty((nb, N)) for _ in range(5))
+        V = np.empty((nb, N), bool)
+        pv = {name: np.empty((nb, ctx.F)) for name in REFERENCES}
+        lost = np.zeros(nb, np.intp)
+        for f0, f1 in chunks:
+            r0, r1 = f0 * R, f1 * R
+            tc, zxc, zyc, dc = _local_hits(ctx, model, A, r0, r1)
+            t[:, r0:r1], zx[:, r0:r1], zy[:, r0:r1], delta[:, r0:r1] = tc, zxc, zyc, dc
+            st = _after_k(ctx, tc, zxc, zyc, None, r0, r1)
+            pvc, lc, Tc, Vc = _pv_and_T(ctx, st, nb, f0, f1)
+            for name in pv:
+                pv[name][:, f0:f1] = pvc[name]
+            lost += lc
+            T[:, r0:r1], V[:, r0:r1] = Tc, Vc
+        dz, ds = _spot_check(ctx, model, A, t, zx, zy, delta)
     redo = np.flatnonzero((dz > MODEL_SAG_TOL) | (ds > MODEL_SLOPE_TOL))
     exact = np.zeros(nb, bool)
     for i in redo:

@@ -26,6 +26,10 @@ MODEL_SAG_TOL = 1e-11
 MODEL_SLOPE_TOL = 1e-11
 #: Rays per trial spot-checked against the exact surface.
 CHECK_RAYS = 8
+#: Ray-trials per pass of the block tracer after the hits (whole fields, at least one): small
+#: enough for the pass's temporaries to stay in the CPU cache. Each ray's arithmetic does not
+#: depend on it.
+CHUNK = 1 << 16
 #: Relative step of the central difference giving the directional second derivatives
 #: (times the footprint radius).
 FD_STEP = 1e-3

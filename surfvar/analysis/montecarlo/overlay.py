@@ -55,16 +55,27 @@ def overlay_model(ctx: RayContext, err, key: str) -> OverlayModel:
     from ..engine import slope_gram
 
     B, Bx, By, G = slope_gram(err, ctx.x0, ctx.y0)       # G: Eq. 8 at the nominal hits, as the analysis
+    N, p = B.shape
+    stack = np.empty((p, 5 * N))                           # [B0 | Bx0 | By0 | HBx | HBy], transposed
+    for i, X in enumerate((B, Bx, By)):
+        stack[:, i * N:(i + 1) * N] = X.T
+    del Bx, By
+    # H_B·(l, m): the central difference of the raw basis gradients along each ray's lateral
+    # direction, mixed by T once (the values at the shifted points are not needed)
     h = ctx.fd_step
-    _, Bxp, Byp = err.design(ctx.x0 + h * ctx.ux, ctx.y0 + h * ctx.uy)
-    _, Bxm, Bym = err.design(ctx.x0 - h * ctx.ux, ctx.y0 - h * ctx.uy)
-    lat = ctx.lat[:, None] / (2 * h)
-    HBx = (Bxp - Bxm) * lat
-    HBy = (Byp - Bym) * lat
-    stack = np.ascontiguousarray(np.concatenate([B, Bx, By, HBx, HBy], axis=0).T)
+    fp = err.footprint
+    up, vp = fp.normalize(ctx.x0 + h * ctx.ux, ctx.y0 + h * ctx.uy)
+    um, vm = fp.normalize(ctx.x0 - h * ctx.ux, ctx.y0 - h * ctx.uy)
+    _, Bup, Bvp = err.basis.evaluate(up, vp, derivatives=True)
+    _, Bum, Bvm = err.basis.evaluate(um, vm, derivatives=True)
+    lat = ctx.lat[:, None] / (2 * h * fp.radius)
+    for i, (dp, dm) in enumerate(((Bup, Bum), (Bvp, Bvm)), start=3):
+        D = (np.asarray(dp) - np.asarray(dm)) * lat
+        stack[:, i * N:(i + 1) * N] = (D if err.T is None else D @ err.T).T
+    del Bup, Bvp, Bum, Bvm
     Bg = err.design(ctx.grid_x, ctx.grid_y, derivatives=False)[0]
     Q = (Bg.T @ Bg) / max(Bg.shape[0], 1)
-    return OverlayModel(key, err, B.shape[1], stack, np.ascontiguousarray(B), G, 0.5 * (Q + Q.T))
+    return OverlayModel(key, err, p, stack, np.ascontiguousarray(B), G, 0.5 * (Q + Q.T))
 
 
 def envelope_model(ctx: RayContext, upper: dict, lower: dict, band, key: str | None = None) -> OverlayModel:

@@ -84,7 +84,7 @@ def band_entries(run: Path, summary: dict, selection: Sequence[str] | None) -> l
         p = RunDir(run).band(b.key)
         if not p.is_file():
             raise InputError(f"{run}: band {b.label} has no {p.relative_to(run)} (the band's surfaces)")
-        d = yaml.safe_load(p.read_text(encoding="utf-8"))
+        d = yaml.load(p.read_text(encoding="utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
         es = d.get("error_surface") if isinstance(d, dict) else None
         sides = isinstance(es, dict) and "upper" in es and "lower" in es
         # an unbounded guaranteed band has no envelope, only the basis of its class
