@@ -102,6 +102,13 @@ def band_model(ctx: RayContext, spec: dict) -> OverlayModel:
         from ..guarantee import lsq_tilt
 
         data["tilt"] = lsq_tilt(ctx.setup.pupil)
+        # the weighted least-squares piston + tilt of guarantee.lsq_tilt in coefficient form:
+        # fitted plane = (T @ tilt_fit) @ tilt_basis for rows T (n, R)
+        pg = ctx.setup.pupil
+        P = np.stack([np.ones_like(pg.px), pg.px, pg.py], axis=-1)
+        Pw = P * np.asarray(pg.weights, float)[:, None]
+        data["tilt_fit"] = np.ascontiguousarray(np.linalg.solve(P.T @ Pw, Pw.T).T)     # (R, 3)
+        data["tilt_basis"] = np.ascontiguousarray(P.T)                                 # (3, R)
     model.envelope = data
     return model
 
@@ -184,7 +191,13 @@ def class_pv(ctx: RayContext, model: OverlayModel, tr, threshold: float, accepte
     T = tr.T_fixed.reshape(nb * F, R)
     ok = tr.valid.reshape(nb * F, R).all(axis=1)
     with np.errstate(invalid="ignore"):
-        Tt = T - d["tilt"](T.T).T
+        if solver == "lp":                   # the reference: as before the exchange algorithm
+            Tt = T - d["tilt"](T.T).T
+        else:
+            # less each row's first value (exact: the paths are within a factor 2 of each other),
+            # so that the fit does not carry the rounding of the ~1 m total path
+            T1 = T - T[:, :1]
+            Tt = T1 - (T1 @ d["tilt_fit"]) @ d["tilt_basis"]
         pv = (Tt.max(axis=1) - Tt.min(axis=1)) / ctx.wavelength_mm
     pv = np.where(ok & np.isfinite(pv), pv, np.nan)
     px, py = ctx.setup.pupil.px, ctx.setup.pupil.py

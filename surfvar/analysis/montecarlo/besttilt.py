@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Pupil points from each end of the least-squares-tilt residual in the first working set.
+#: Half the pupil points of the first working set: the 2·WORKING_POINTS farthest from the middle
+#: of the least-squares-tilt residual's range (from both ends).
 WORKING_POINTS = 24
 #: Exchange steps before a row falls back to the linear programme.
 MAX_SWAPS = 60
@@ -222,8 +223,10 @@ def best_tilt_pv_rows(T, px, py, hint=None, working_points: int = WORKING_POINTS
             P = np.stack([np.ones(R), px, py], axis=1)
             coef = np.add.reduce(Tn[:, :, None] * np.linalg.pinv(P).T[None, :, :], axis=1)
             r0 = Tn - np.add.reduce(coef[:, None, :] * P[None, :, :], axis=2)
-        part = np.argpartition(r0, (kk, R - kk - 1), axis=1)
-        S = np.concatenate([part[:, :kk], part[:, R - kk:], np.tile(start, (m, 1))], axis=1)
+        # the 2·kk points farthest from the middle of the residual's range (both ends)
+        dev = np.abs(r0 - 0.5 * (r0.max(axis=1) + r0.min(axis=1))[:, None])
+        far = np.argpartition(-dev, 2 * kk - 1, axis=1)[:, :2 * kk]
+        S = np.concatenate([far, np.tile(start, (m, 1))], axis=1)
     else:
         S = None
     I0 = np.tile(start, (m, 1))
