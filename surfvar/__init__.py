@@ -100,7 +100,7 @@ def montecarlo(run_dir, figures: bool = True, **options):
     from .analysis.montecarlo import montecarlo as _montecarlo, record_figures
 
     result = _montecarlo(run_dir, **options)
-    if figures:
+    if figures and result.summary.get("kind") == "monte-carlo":      # (sampler "worst" draws no histograms)
         from .plots import montecarlo_figures
 
         record_figures(result, [path for _, path in montecarlo_figures(run_dir, result.summary)])

@@ -62,6 +62,34 @@ def _band_table(con, bands: list, doc: dict) -> None:
                     "(the envelope is narrower than the errors of its class at some point)")
 
 
+def _worst_table(con, doc: dict) -> None:
+    """``--sampler worst``: the analysis's stored worst errors re-traced, per band."""
+    from rich.table import Table
+
+    rs = doc.get("ray_set") or {}
+    con.print(f"[bold]{doc.get('system')}[/bold] surface {doc['surface']}: the analysis's worst errors of each band "
+              f"re-traced on fields {rs.get('fields')} × pupil {rs.get('pupil')} ({doc['fields']} fields × "
+              f"{doc['rays_per_field']} rays"
+              + (", independent of the analysis's" if rs.get("independent") else ", the analysis's own rays")
+              + f"); exact best-tilt PV in every field; W {doc['threshold_waves']:g} λ; {doc['settings'].get('executor')}")
+    t = Table(show_header=True, header_style="bold")
+    for col in ("band", "errors", "inside envelope", "worst PV (λ)", "/ W", "worst error", "worst field",
+                "> W", "> 1.01 W", "analysis worst (λ)", "time (s)"):
+        t.add_column(col, justify="right")
+    for bd in doc["bands"]:
+        b = bd["band"]
+        wf = bd.get("worst_field")
+        t.add_row(f"{b['lo']:g}:{b['hi']:g}", str(bd["errors_traced"]), str(bd["inside_envelope"]),
+                  fmt(bd.get("worst_pv_waves"), ".4f", inf=False), fmt(bd.get("worst_over_threshold"), ".4f", inf=False),
+                  "-" if bd.get("worst_error") is None else str(bd["worst_error"]),
+                  "-" if not wf else f"({wf[0]:g}, {wf[1]:g})",
+                  ("[red]" if bd["above_threshold"] else "") + str(bd["above_threshold"]),
+                  str(bd["above_threshold_by_more_than_1pct"]),
+                  fmt(bd.get("analysis_worst_pv_waves"), ".4f", inf=False), fmt(bd["trace"]["seconds"], ".1f", inf=False))
+    con.print(t)
+    con.print(f"results in {doc.get('path', 'RUN_DIR/montecarlo/worst_errors.yaml')} and the per-error CSVs beside it")
+
+
 @app.command("montecarlo")
 def montecarlo_cmd(
     run_dir: Path = typer.Argument(..., help="Run directory written by `surfvar analyze`."),
@@ -74,7 +102,7 @@ def montecarlo_cmd(
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run on Dask: 'local' (a LocalCluster) or a scheduler address (needs surfvar[distributed])."),
     resume: bool = typer.Option(False, "--resume", help="Keep the finished trials of an interrupted run and compute the rest."),
     threshold: Optional[float] = typer.Option(None, "--threshold", help="W_exp in waves (default: the analysis threshold)."),
-    sampler: Optional[str] = typer.Option(None, "--sampler", help="Trial distribution: band (errors of the band's own class, checked against the envelope: acceptance and escape rates; default for --envelope guaranteed runs) or stress (the hit-and-run walk between lower and upper; default for paper runs)."),
+    sampler: Optional[str] = typer.Option(None, "--sampler", help="Trial distribution: band (errors of the band's own class, checked against the envelope: acceptance and escape rates; default for --envelope guaranteed runs), stress (the hit-and-run walk between lower and upper; default for paper runs) or worst (no random trials: the analysis's stored worst errors of each band re-traced on the denser ray set, exact best-tilt PV in every field, any above W flagged; written to RUN_DIR/montecarlo/worst_errors.yaml)."),
     walk_steps: int = typer.Option(4, "--walk-steps", help="Hit-and-run moves per envelope trial (stress sampler)."),
     fields: Optional[str] = typer.Option(None, "--fields", help="Field grid the trials are traced on (default: band sampler — an independent, denser set than the analysis's, one more field per side; stress sampler — the analysis's own)."),
     pupil: Optional[str] = typer.Option(None, "--pupil", help="Pupil grid the trials are traced on (default: band sampler — the analysis's polar grid with 6 more rings and arms; stress sampler — the analysis's own)."),
@@ -125,6 +153,12 @@ def montecarlo_cmd(
         console(stderr=True, min_width=80).print(f"[yellow]interrupted:[/yellow] {escape(str(exc))}")
         raise typer.Exit(130) from None
     doc = res.summary
+    if doc.get("kind") == "worst-errors":
+        if as_json:
+            typer.echo(json_text(doc))
+        else:
+            _worst_table(console(min_width=150), dict(doc, path=f"{run_dir}/montecarlo/worst_errors.yaml"))
+        return
     if figures:
         # report.html shows the Monte Carlo beside each band's numbers: rewrite it
         from .report import report_run

@@ -34,6 +34,12 @@ MAX_SWAPS = 60
 #: certifies a row (the data are scaled to their range, so this is relative to the row's range).
 CERT_RTOL = 1e-12
 CERT_ATOL = 4e-15
+#: A reference point of weight below this share of the largest (three points on a line) keeps its
+#: sign from when it entered.
+DEGENERATE = 1e-12
+#: Exchange steps in a row that may leave E where it was (degenerate references) before a row is
+#: given up (to the certificate, then the LP).
+FLAT_STEPS = 6
 
 _TRIANGLES = np.array([(1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2)])
 
@@ -73,9 +79,11 @@ def _area2(X, Y, a, b, c):
     return (X[..., b] - X[..., a]) * (Y[..., c] - Y[..., a]) - (X[..., c] - X[..., a]) * (Y[..., b] - Y[..., a])
 
 
-def _levelled(X, Y, Z):
+def _levelled(X, Y, Z, stored=None):
     """The affine dependency w (…, 4) of four points (Σ w = 0, Σ w x = 0, Σ w y = 0), the levelled
-    error E ≥ 0 of values Z on them and the signs σ of the levelled residuals."""
+    error E ≥ 0 of values Z on them and the signs σ of the levelled residuals. A point of zero
+    weight (the other three on a line: a degenerate reference) keeps its ``stored`` sign, the sign
+    it entered with, so that the reference still fixes one plane."""
     w = np.stack([_area2(X, Y, 1, 2, 3), -_area2(X, Y, 0, 2, 3), _area2(X, Y, 0, 1, 3), -_area2(X, Y, 0, 1, 2)],
                  axis=-1)
     s = np.add.reduce(w * Z, axis=-1)
@@ -83,6 +91,9 @@ def _levelled(X, Y, Z):
     with np.errstate(invalid="ignore", divide="ignore"):
         E = np.abs(s) / aw
     sigma = np.sign(w) * np.where(s < 0, -1.0, 1.0)[..., None]
+    if stored is not None:
+        zero = np.abs(w) <= DEGENERATE * np.max(np.abs(w), axis=-1, keepdims=True)
+        sigma = np.where(zero, stored, sigma)
     return w, E, sigma
 
 
@@ -118,27 +129,30 @@ def _start(px, py):
     return None
 
 
-def _exchange(Tn, px, py, S, I, max_iter):
+def _exchange(Tn, px, py, S, I, sig, max_iter):
     """Exchange steps for rows of ``Tn`` (n, R) over their working sets ``S`` (n, m) of point
-    indices (``None``: all points), from references ``I`` (n, 4). Returns the final references,
-    their planes (c, a, b), levelled errors E, steps taken and whether each row converged on its
-    set (no point of it above E) — without deciding about points outside the set."""
+    indices (``None``: all points), from references ``I`` (n, 4) with signs ``sig`` (n, 4).
+    Returns the final references and signs, their planes (c, a, b), levelled errors E and the
+    steps taken — without deciding about points outside the set. A step that does not raise E
+    (a degenerate reference) is allowed :data:`FLAT_STEPS` times in a row."""
     n = Tn.shape[0]
     I = I.copy()
+    sig = sig.copy()
     C, A, B, E = (np.zeros(n) for _ in range(4))
     steps = np.zeros(n, np.intp)
-    conv = np.zeros(n, bool)
+    flat = np.zeros(n, np.intp)
     act = np.arange(n)
     E_prev = np.full(n, -np.inf)
-    for _ in range(max_iter + 1):
+    for it in range(max_iter + 1):
         if act.size == 0:
             break
         Ii = I[act]
         rows = act[:, None]
         X, Y, Z = px[Ii], py[Ii], Tn[rows, Ii]
-        w, Ei, sg = _levelled(X, Y, Z)
+        w, Ei, sg = _levelled(X, Y, Z, sig[act])
         c, a, b = _plane(X, Y, Z, w, Ei, sg)
         C[act], A[act], B[act], E[act] = c, a, b, Ei
+        sig[act] = sg
         if S is None:
             pts = Tn[act]
             xs, ys = px[None, :], py[None, :]
@@ -152,25 +166,31 @@ def _exchange(Tn, px, py, S, I, max_iter):
         rk = ar[np.arange(act.size), j]
         bad = ~np.isfinite(Ei) | ~np.isfinite(rk)
         done = ~bad & (rk <= Ei * (1.0 + CERT_RTOL) + CERT_ATOL)
-        stall = ~bad & ~done & ~(Ei > E_prev[act])      # no gain: stop (the certificate decides)
-        conv[act[done]] = True
-        keep = ~(done | stall | bad)
-        if not keep.any() or _ == max_iter:
+        gain = Ei > E_prev[act] * (1.0 + CERT_RTOL)
+        flat[act] = np.where(gain, 0, flat[act] + 1)
+        keep = ~(done | bad) & (flat[act] <= FLAT_STEPS)
+        if not keep.any() or it == max_iter:
             break
-        act, Ii, j = act[keep], Ii[keep], j[keep]
+        rsign = np.sign(r[np.arange(act.size), j])
+        act, Ii, j, rsign = act[keep], Ii[keep], j[keep], rsign[keep]
         k = j if S is None else S[act, j]
         E_prev[act] = Ei[keep]
         steps[act] += 1
-        # the swap: the one of the four that levels highest (it includes the dual simplex step)
+        # the swap: the one of the four that levels highest (it includes the dual simplex step);
+        # among equals (a degenerate reference) the first, in the order of the reference
         cand = np.repeat(Ii[None], 4, axis=0)                     # (4, m, 4)
         cand[np.arange(4), :, np.arange(4)] = k[None, :]
         _, Ec, _ = _levelled(px[cand], py[cand], Tn[act[None, :, None], cand])
         Ec = np.where(np.isfinite(Ec), Ec, -np.inf)
         jbest = np.argmax(Ec, axis=0)
+        m = np.arange(act.size)
         Ii = Ii.copy()
-        Ii[np.arange(act.size), jbest] = k
+        Ii[m, jbest] = k
         I[act] = Ii
-    return I, C, A, B, E, steps, conv
+        sg_new = sig[act]
+        sg_new[m, jbest] = rsign
+        sig[act] = sg_new
+    return I, sig, C, A, B, E, steps
 
 
 def best_tilt_pv_rows(T, px, py, hint=None, working_points: int = WORKING_POINTS,
@@ -230,7 +250,8 @@ def best_tilt_pv_rows(T, px, py, hint=None, working_points: int = WORKING_POINTS
     else:
         S = None
     I0 = np.tile(start, (m, 1))
-    I, C, A, B, E, st, _ = _exchange(Tn, px, py, S, I0, max_iter)
+    _, sig0 = _levelled(px[start][None], py[start][None], Tn[:, start])[::2]
+    I, sig, C, A, B, E, st = _exchange(Tn, px, py, S, I0, sig0, max_iter)
     total = st.copy()
     # verify over every point; continue over every point where a point lies outside the window
     D = Tn - A[:, None] * px[None, :] - B[:, None] * py[None, :]
@@ -238,7 +259,7 @@ def best_tilt_pv_rows(T, px, py, hint=None, working_points: int = WORKING_POINTS
     ok = np.isfinite(rng) & (rng <= 2.0 * E * (1.0 + CERT_RTOL) + 2.0 * CERT_ATOL)
     redo = np.flatnonzero(~ok)
     if redo.size and S is not None:
-        I2, C2, A2, B2, E2, st2, _ = _exchange(Tn[redo], px, py, None, I[redo], max_iter)
+        I2, _, C2, A2, B2, E2, st2 = _exchange(Tn[redo], px, py, None, I[redo], sig[redo], max_iter)
         A[redo], B[redo], E[redo] = A2, B2, E2
         total[redo] += st2
         D2 = Tn[redo] - A2[:, None] * px[None, :] - B2[:, None] * py[None, :]

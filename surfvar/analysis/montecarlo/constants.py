@@ -39,8 +39,9 @@ CHORD_SHRINK = 1e-9
 #: (2: the Eq. 8 slope matrix is the analysis' own, engine.slope_gram).
 SAMPLER_VERSION = "hit-and-run/2"
 #: Trial distributions of the envelope experiment: ``band`` (errors of the band's own class,
-#: checked against the envelope) and ``stress`` (the hit-and-run walk between lower and upper).
-SAMPLERS = ("band", "stress")
+#: checked against the envelope) and ``stress`` (the hit-and-run walk between lower and upper);
+#: ``worst`` draws nothing: it re-traces the analysis's stored worst errors of each band.
+SAMPLERS = ("band", "stress", "worst")
 #: PV references (docs/montecarlo.md, "PV per field"); the first is the default.
 REFERENCES = ("fixed", "centroid", "chief")
 PV_DEFINITIONS = {

@@ -15,7 +15,7 @@ import numpy as np
 from ...errors import InputError
 from .blas import OneBlasThread
 from .blocktrace import trace_trials
-from .constants import REFERENCES
+from .constants import BLOCK, REFERENCES
 from .context import RayContext
 from .kernels import quad, slope
 from .overlay import OverlayModel, envelope_model, traditional_model
@@ -82,21 +82,26 @@ def _run_blocks_1(ctx: RayContext, spec: dict, blocks: Sequence[int], params: di
 
 
 def _run_band_blocks(ctx: RayContext, model: OverlayModel, spec: dict, blocks: Sequence[int], params: dict) -> list[dict]:
-    """Blocks of the band sampler: draw, check against the envelope, trace every drawn trial."""
-    from .band import class_pv, sample_band
+    """Blocks of the band sampler: draw, check against the envelope, trace every drawn trial
+    (:func:`.evaluate.evaluate_block`); with ``spec["errors"]`` (``--sampler worst``) the blocks
+    are groups of :data:`BLOCK` of those coefficient vectors instead, exact in every field."""
+    from .band import sample_band
+    from .evaluate import evaluate_block
 
     out = []
     for b in blocks:
-        A, acc, scale = sample_band(model, params["seed"], spec["tag"], int(b))
-        tr = trace_trials(ctx, model, A)
-        pv, n_lp = class_pv(ctx, model, tr, params["threshold"], acc)
+        if spec.get("errors") is not None:
+            A = np.asarray(spec["errors"], float)[int(b) * BLOCK:(int(b) + 1) * BLOCK]
+            ev = evaluate_block(ctx, model, A, params["threshold"], exact_fields="all")
+            acc, scale = ev.accepted, np.full(A.shape[0], np.nan)
+        else:
+            A, acc, scale = sample_band(model, params["seed"], spec["tag"], int(b))
+            ev = evaluate_block(ctx, model, A, params["threshold"], acc)
         out.append({
-            "block": int(b), "pv": pv, "accepted": acc, "scale": scale, "lost": tr.lost,
-            "worst_by": {name: worst_field(tr.pv[name]) for name in REFERENCES},
-            "sag_rms_um": np.sqrt(np.maximum(quad(A, model.Q), 0.0)) * 1e3,
-            "slope_urad": slope(model.G, A) * 1e6,
-            "model_sag_error": tr.model_sag_error, "model_slope_error": tr.model_slope_error,
-            "exact": tr.exact, "exact_tilt_lps": n_lp,
+            "block": int(b), "pv": ev.pv, "accepted": acc, "scale": scale, "lost": ev.lost,
+            "worst_by": ev.worst_by, "sag_rms_um": ev.sag_rms_um, "slope_urad": ev.slope_urad,
+            "model_sag_error": ev.model_sag_error, "model_slope_error": ev.model_slope_error,
+            "exact": ev.exact_retrace, "exact_tilt_lps": ev.exact_tilt,
         })
     return out
 

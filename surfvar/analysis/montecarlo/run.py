@@ -100,6 +100,9 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         escape rates; :mod:`.band`); it decides pass/fail on the class's reference, so
         ``reference`` only names which of the other PVs are listed. ``"stress"`` (default for a
         paper run): the hit-and-run walk between the band's lower and upper surfaces.
+        ``"worst"``: no random trials: the analysis's stored worst errors of each band
+        (``worst_errors_mm``) re-traced with the exact best-tilt PV in every field
+        (:mod:`.worst`); written to ``montecarlo/worst_errors.yaml``, montecarlo.yaml untouched.
     fields, pupil : str, optional
         The ray set the trials are traced on. Default for the band sampler: an independent,
         denser set than the analysis used (:func:`evaluation_rays`: a grid of one more field
@@ -140,29 +143,41 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
     guaranteed = inputs.get("envelope", "paper") == "guaranteed"
     if sampler is None:
         sampler = "band" if guaranteed else "stress"
-    if sampler == "band" and not guaranteed:
-        raise InputError(f"{run}: --sampler band needs a run of `surfvar analyze --envelope guaranteed` (its bands "
+    if sampler in ("band", "worst") and not guaranteed:
+        raise InputError(f"{run}: --sampler {sampler} needs a run of `surfvar analyze --envelope guaranteed` (its bands "
                          f"record their admissible class); this run used --envelope {inputs.get('envelope', 'paper')}: "
                          "use --sampler stress")
     W = float(inputs["threshold_waves"]) if threshold is None else float(threshold)
     if not (W > 0 and math.isfinite(W)):
         raise InputError(f"threshold must be a positive number of waves, got {threshold}")
     entries = band_entries(run, summary, bands)
+    if sampler == "worst":
+        from .worst import worst_errors
+
+        for e in entries:
+            worst_errors(e)          # InputError now, before any tracing, if a band stores none
     if sampler == "stress":
         for e in entries:
             if e["upper"] is None:
                 raise InputError(f"{run}: band {e['band'].label} is unbounded (any error of its class passes), so it has "
                                  "no envelope for the stress sampler to walk in; use --sampler band")
-    ev_fields, ev_pupil = (evaluation_rays(inputs["fields"], inputs["pupil"]) if sampler == "band"
+    ev_fields, ev_pupil = (evaluation_rays(inputs["fields"], inputs["pupil"]) if sampler in ("band", "worst")
                            else (inputs["fields"], inputs["pupil"]))
     ev_fields, ev_pupil = fields or ev_fields, pupil or ev_pupil
     ctx = build_context(system, int(inputs["surface"]), ev_fields, ev_pupil, float(inputs["wavelength_um"]))
     analysis_setup = None
-    if sampler == "band" and (ev_fields, ev_pupil) != (inputs["fields"], inputs["pupil"]):
+    if sampler in ("band", "worst") and (ev_fields, ev_pupil) != (inputs["fields"], inputs["pupil"]):
         from ..engine import prepare
 
         # the band's class (its SlopeRMS metric) is the analysis's, on the analysis's own rays
         analysis_setup = prepare(system, ctx.k, inputs["fields"], inputs["pupil"], float(inputs["wavelength_um"]))
+    if sampler == "worst":
+        from .worst import run_worst
+
+        return run_worst(run, summary, entries, ctx, analysis_setup, W, jobs, scheduler, progress,
+                         {"fields": ev_fields, "pupil": ev_pupil, "analysis_fields": inputs["fields"],
+                          "analysis_pupil": inputs["pupil"],
+                          "independent": (ev_fields, ev_pupil) != (inputs["fields"], inputs["pupil"])})
     n_trad = int(traditional_trials) if traditional_trials is not None else min(trials, 500)
     if traditional and n_trad < 20:
         raise InputError(f"the traditional tolerance needs at least 20 trials per σ, got {n_trad}")
@@ -259,6 +274,8 @@ def record_figures(result: MonteCarloResult, paths: Sequence) -> None:
 
     from ...native import atomic_write_text
 
+    if result.summary.get("kind") != "monte-carlo":     # worst errors: no montecarlo.yaml to list them in
+        return
     rd = RunDir(result.run_dir)
     rel = [rd.relative(p) for p in paths]
     out: dict = {}
