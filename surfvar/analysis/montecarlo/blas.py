@@ -67,11 +67,19 @@ def blas_controls() -> list:
     return _BLAS_CTL
 
 
+#: Set to ``default`` (environment) to leave the BLAS thread count alone: only for timing what
+#: pinning gains (benchmarks/montecarlo_band_time.py). Results may then differ in the last bits
+#: between executors.
+BLAS_ENV = "SURFVAR_MC_BLAS"
+
+
 class OneBlasThread:
     """Context manager: every loaded OpenBLAS runs one thread inside it (restored on exit)."""
 
     def __enter__(self):
         self.saved = []
+        if os.environ.get(BLAS_ENV, "").strip().lower() == "default":
+            return self
         for g, st in blas_controls():
             n = int(g())
             if n != 1:

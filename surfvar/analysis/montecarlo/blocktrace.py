@@ -75,28 +75,65 @@ def _local_hits(ctx: RayContext, model: OverlayModel, A: np.ndarray, r0: int = 0
         E0, EX, EY, HX, HY = (A @ S[:, i * N + r0:i * N + r1] for i in range(5))
     rs = slice(r0, r1)
     l, m = ctx.l[rs], ctx.m[rs]
-    c0 = ctx.r0[rs] - E0
-    c1 = ctx.c1[rs] - (l * EX + m * EY)
-    c2 = -(ctx.s2[rs] + 0.5 * (l * HX + m * HY))
+    # the same operations in the same order as written out in docs/montecarlo.md, in place
+    c0 = ctx.r0[rs] - E0                                    # c0 = r0 - E0
+    c1 = l * EX                                             # c1 = c1_0 - (l EX + m EY)
+    w = m * EY
+    c1 += w
+    np.subtract(ctx.c1[rs], c1, out=c1)
+    c2 = l * HX                                             # c2 = -(s2 + 0.5 (l HX + m HY))
+    np.multiply(m, HY, out=w)
+    c2 += w
+    c2 *= 0.5
+    np.add(ctx.s2[rs], c2, out=c2)
+    np.negative(c2, out=c2)
     with np.errstate(invalid="ignore", divide="ignore"):
-        root = np.sqrt(c1 * c1 - 4.0 * c2 * c0)
-        delta = -2.0 * c0 / (c1 + np.copysign(root, c1))
+        np.multiply(c1, c1, out=w)                          # root = sqrt(c1² - 4 c2 c0)
+        c2 *= 4.0
+        c2 *= c0
+        w -= c2
+        np.sqrt(w, out=w)
+        np.copysign(w, c1, out=w)                           # delta = -2 c0 / (c1 + copysign(root, c1))
+        w += c1
+        delta = c0 * -2.0
+        delta /= w
     t = ctx.t0[rs] + delta
-    zx = ctx.sx0[rs] + EX + delta * (ctx.hsx[rs] + HX)
-    zy = ctx.sy0[rs] + EY + delta * (ctx.hsy[rs] + HY)
+    zx = ctx.hsx[rs] + HX                                   # zx = sx0 + EX + delta (hsx + HX)
+    zx *= delta
+    np.add(ctx.sx0[rs] + EX, zx, out=zx)
+    zy = ctx.hsy[rs] + HY
+    zy *= delta
+    np.add(ctx.sy0[rs] + EY, zy, out=zy)
     return t, zx, zy, delta
 
 
-def _spot_check(ctx: RayContext, model: OverlayModel, A, t, zx, zy, delta):
-    """Exact surface vs the model at the CHECK_RAYS rays per trial that moved farthest."""
-    nb, N = t.shape
-    K = min(CHECK_RAYS, N)
-    mv = np.abs(delta) * ctx.lat
-    mv = np.where(np.isfinite(mv), mv, np.inf)
-    idx = np.argpartition(-mv, K - 1, axis=1)[:, :K] if K < N else np.tile(np.arange(N), (nb, 1))
-    rows = np.repeat(np.arange(nb), K)
-    j = idx.ravel()
-    tt = t[rows, j]
+def _farthest(ctx: RayContext, delta, r0: int = 0):
+    """Per trial, the :data:`CHECK_RAYS` rays of ``delta`` (nb, n; rays ``r0..``) that moved
+    farthest along the surface (a ray whose move is not finite counts as the farthest): their
+    indices (nb, K), columns in ``delta`` (nb, K) and moves."""
+    nb, n = delta.shape
+    K = min(CHECK_RAYS, n)
+    mv = np.abs(delta)
+    mv *= ctx.lat[r0:r0 + n]
+    # NaN sorts last: the K largest moves and every NaN are at the end of the partition
+    idx = np.argpartition(mv, n - K, axis=1)[:, n - K:] if K < n else np.tile(np.arange(n), (nb, 1))
+    return idx + r0, idx, np.take_along_axis(mv, idx, axis=1)
+
+
+def _spot_check(ctx: RayContext, model: OverlayModel, A, t, zx, zy, delta, picked=None):
+    """Exact surface vs the model at the CHECK_RAYS rays per trial that moved farthest.
+    ``picked``: those rays already chosen, ``(j, t, zx, zy)`` each (nb, K) (the chunked trace);
+    else they are chosen from the full (nb, N) arrays."""
+    if picked is None:
+        idx, _, _ = _farthest(ctx, delta)
+        rows = np.repeat(np.arange(t.shape[0]), idx.shape[1])
+        j = idx.ravel()
+        tt, zxj, zyj = t[rows, j], zx[rows, j], zy[rows, j]
+    else:
+        idx, tt, zxj, zyj = picked
+        rows = np.repeat(np.arange(idx.shape[0]), idx.shape[1])
+        j, tt, zxj, zyj = idx.ravel(), tt.ravel(), zxj.ravel(), zyj.ravel()
+    nb, K = idx.shape
     xh = ctx.xb[j] + tt * ctx.l[j]
     yh = ctx.yb[j] + tt * ctx.m[j]
     zh = ctx.zb[j] + tt * ctx.n[j]
@@ -104,7 +141,7 @@ def _spot_check(ctx: RayContext, model: OverlayModel, A, t, zx, zy, delta):
     s, sx, sy = ctx.system.surfaces[ctx.k].shape.sag_gradient(xh, yh)
     e, ex, ey = ov.sag_gradient(xh, yh)
     dz = np.abs(zh - (s + e)).reshape(nb, K)
-    ds = np.maximum(np.abs(sx + ex - zx[rows, j]), np.abs(sy + ey - zy[rows, j])).reshape(nb, K)
+    ds = np.maximum(np.abs(sx + ex - zxj), np.abs(sy + ey - zyj)).reshape(nb, K)
     dz = np.where(np.isfinite(dz), dz, 0.0).max(axis=1)
     ds = np.where(np.isfinite(ds), ds, 0.0).max(axis=1)
     return dz, ds
@@ -238,21 +275,27 @@ def trace_trials(ctx: RayContext, model: OverlayModel, A, method: str = "local",
         pv, lost, T, V = _pv_and_T(ctx, st, nb)
     else:
         N, R = ctx.N, ctx.R
-        t, zx, zy, delta, T = (np.empty((nb, N)) for _ in range(5))
+        T = np.empty((nb, N))
         V = np.empty((nb, N), bool)
         pv = {name: np.empty((nb, ctx.F)) for name in REFERENCES}
         lost = np.zeros(nb, np.intp)
+        cand = []                      # per chunk: the rays that moved farthest, for the spot check
         for f0, f1 in chunks:
             r0, r1 = f0 * R, f1 * R
             tc, zxc, zyc, dc = _local_hits(ctx, model, A, r0, r1)
-            t[:, r0:r1], zx[:, r0:r1], zy[:, r0:r1], delta[:, r0:r1] = tc, zxc, zyc, dc
+            j, col, mv = _farthest(ctx, dc, r0)
+            cand.append((mv, j, *(np.take_along_axis(a, col, axis=1) for a in (tc, zxc, zyc))))
             st = _after_k(ctx, tc, zxc, zyc, None, r0, r1)
             pvc, lc, Tc, Vc = _pv_and_T(ctx, st, nb, f0, f1)
             for name in pv:
                 pv[name][:, f0:f1] = pvc[name]
             lost += lc
             T[:, r0:r1], V[:, r0:r1] = Tc, Vc
-        dz, ds = _spot_check(ctx, model, A, t, zx, zy, delta)
+        mv, j, tt, zxj, zyj = (np.concatenate([c[i] for c in cand], axis=1) for i in range(5))
+        K, M = min(CHECK_RAYS, N), mv.shape[1]
+        top = np.argpartition(mv, M - K, axis=1)[:, M - K:] if K < M else np.tile(np.arange(K), (nb, 1))
+        dz, ds = _spot_check(ctx, model, A, None, None, None, None,
+                             picked=tuple(np.take_along_axis(a, top, axis=1) for a in (j, tt, zxj, zyj)))
     redo = np.flatnonzero((dz > MODEL_SAG_TOL) | (ds > MODEL_SLOPE_TOL))
     exact = np.zeros(nb, bool)
     for i in redo:
