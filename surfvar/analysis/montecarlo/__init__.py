@@ -24,7 +24,10 @@ stats         Wilson intervals, quantile ranks, quantile summaries, yields per r
 store         the run directory's inputs, the trial CSV and state files (resume), montecarlo.yaml
 envelope      the envelope experiment of one band (the stress sampler)
 band          the band sampler: errors of a guaranteed band's class, the envelope check, their PV
+besttilt      the exact best-tilt PV of many fields at once (exchange algorithm, certified; LP fallback)
+evaluate      a list of coefficient vectors -> inside the envelope, PV per field (drawing apart)
 bandrun       the band-sampler experiment of one band: acceptance and escape rates
+worst         --sampler worst: the analysis's stored worst errors re-traced on another ray set
 traditional   the traditional tolerance σ_90 by bracketed root finding
 run           montecarlo(): the orchestration of a run directory; record_figures()
 
@@ -39,6 +42,8 @@ from .constants import (BLOCK, CHECK_RAYS, CHORD_SHRINK, CONFIDENCE, FD_STEP, MO
                         PV_DEFINITIONS, REFERENCES, SAMPLER_VERSION, SAMPLERS, SIGMA_RTOL, TRAD_TAG, TRADITIONAL_TERMS,
                         WALK_STEPS, MonteCarloInterrupted)
 from .band import BAND_SAMPLER_VERSION, sample_band
+from .besttilt import best_tilt_pv_rows
+from .evaluate import ErrorEvaluation, band_evaluation_model, evaluate_errors, inside_envelope
 from .context import RayContext, build_context
 from .overlay import BatchedOverlay, OverlayModel, envelope_model, traditional_model
 from .run import MonteCarloResult, montecarlo, record_figures
@@ -54,4 +59,5 @@ __all__ = [
     "nominal_pv", "band_entries", "OneBlasThread", "blas_controls", "record_figures",
     "MODEL_SAG_TOL", "MODEL_SLOPE_TOL", "CHECK_RAYS", "FD_STEP", "CHORD_SHRINK", "SAMPLER_VERSION",
     "PV_DEFINITIONS", "TRAD_TAG", "SIGMA_RTOL", "CONFIDENCE", "SAMPLERS", "BAND_SAMPLER_VERSION", "sample_band",
+    "best_tilt_pv_rows", "ErrorEvaluation", "band_evaluation_model", "evaluate_errors", "inside_envelope",
 ]

@@ -96,7 +96,8 @@ def run_band_sampler(runner, ctx: RayContext, entry: dict, trials: int, seed: in
         "pv_definition": ("per field: max - min OPL to the field's nominal reference sphere (waves)"
                           if cls["reference"] == "fixed" else
                           "per field: min over a wavefront tilt of the PV of the OPL to the nominal reference sphere "
-                          "(waves): the exact minimum (linear programme) where the least-squares-tilt PV (an upper "
+                          "(waves): the exact minimum (exchange algorithm, certified; linear programme where the "
+                          "certificate fails) where the least-squares-tilt PV (an upper "
                           "bound) is above W and, for accepted trials, in the fields that decide the worst-field PV "
                           "(exact); the bound in the other fields"),
         "worst_pv_waves": quantiles(worst[acc]) if n_acc else {},

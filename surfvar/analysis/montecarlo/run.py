@@ -174,10 +174,11 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
     if sampler == "worst":
         from .worst import run_worst
 
-        return run_worst(run, summary, entries, ctx, analysis_setup, W, jobs, scheduler, progress,
-                         {"fields": ev_fields, "pupil": ev_pupil, "analysis_fields": inputs["fields"],
-                          "analysis_pupil": inputs["pupil"],
-                          "independent": (ev_fields, ev_pupil) != (inputs["fields"], inputs["pupil"])})
+        wdoc, wpv, pvs = run_worst(run, summary, entries, ctx, analysis_setup, W, jobs, scheduler, progress,
+                                   {"fields": ev_fields, "pupil": ev_pupil, "analysis_fields": inputs["fields"],
+                                    "analysis_pupil": inputs["pupil"],
+                                    "independent": (ev_fields, ev_pupil) != (inputs["fields"], inputs["pupil"])})
+        return MonteCarloResult(wdoc, wpv, pvs, run_dir=run)
     n_trad = int(traditional_trials) if traditional_trials is not None else min(trials, 500)
     if traditional and n_trad < 20:
         raise InputError(f"the traditional tolerance needs at least 20 trials per σ, got {n_trad}")

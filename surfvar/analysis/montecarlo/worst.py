@@ -141,12 +141,12 @@ def run_worst_band(runner: Runner, ctx: RayContext, entry: dict, threshold: floa
 def run_worst(run, summary: dict, entries: list, ctx: RayContext, analysis_setup, threshold: float,
               jobs: int | None, scheduler: str | None, progress, ray_set: dict):
     """``montecarlo(..., sampler="worst")``: every band of ``entries``; writes
-    ``montecarlo/worst_errors.yaml`` and returns a MonteCarloResult whose summary is its content."""
+    ``montecarlo/worst_errors.yaml`` and returns ``(its content, {key: worst PV (n,)},
+    {key: PV (n, F)})``."""
     import yaml
 
     from ...native import atomic_write_text
     from ...version import __version__
-    from .run import MonteCarloResult
 
     inputs = summary["inputs"]
     doc = {"kind": "worst-errors", "surfvar_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -154,7 +154,7 @@ def run_worst(run, summary: dict, entries: list, ctx: RayContext, analysis_setup
            "threshold_waves": float(threshold), "analysis_threshold_waves": float(inputs["threshold_waves"]),
            "fields": ctx.F, "rays_per_field": ctx.R, "wavelength_um": ctx.wavelength_um, "ray_set": ray_set,
            "settings": {"sampler": "worst", "jobs": None, "scheduler": scheduler}, "bands": []}
-    result = MonteCarloResult(doc, run_dir=run)
+    worst_pv, pv = {}, {}
     t0 = time.perf_counter()
     with Runner(ctx, jobs, scheduler) as runner:
         doc["settings"]["jobs"] = runner.workers
@@ -162,11 +162,11 @@ def run_worst(run, summary: dict, entries: list, ctx: RayContext, analysis_setup
         for entry in entries:
             bd, arr = run_worst_band(runner, ctx, entry, threshold, run, progress, analysis_setup)
             doc["bands"].append(bd)
-            result.worst_pv[bd["key"]] = arr["worst"]
-            result.pv[bd["key"]] = arr["pv"]
+            worst_pv[bd["key"]] = arr["worst"]
+            pv[bd["key"]] = arr["pv"]
     doc["seconds"] = time.perf_counter() - t0
     if run is not None:
         path = RunDir(run).montecarlo / "worst_errors.yaml"
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, yaml.safe_dump(doc, sort_keys=False))
-    return result
+    return doc, worst_pv, pv
