@@ -10,8 +10,9 @@ Timed, each run in its own process from a fresh copy of the run directory (so no
 the configurations interleaved so that machine load hits them alike, medians of ``--repeat``:
 
 * ``fast``: this checkout, jobs 1 and 2, BLAS pinned to one thread (what the Monte Carlo does) and
-  at the library's default (``SURFVAR_MC_BLAS=default``), quiet and under load (``--hogs`` busy
-  processes, ``python -c "while True: pass"``, started for the loaded rows);
+  at the library's default (``SURFVAR_MC_BLAS=default``, on ``--blas-default-trials`` trials: it is
+  several times slower), quiet and under load (``--hogs`` busy processes,
+  ``python -c "while True: pass"``, started for the loaded rows);
 * ``baseline``: the code of ``--baseline-rev`` (exported with ``git archive``), pinned, jobs 1 and 2,
   quiet and loaded, on ``--baseline-trials`` trials (its time per trial is ~10× longer); its
   columns scaled to the fast rows' trial count are marked "(scaled)";
@@ -47,8 +48,13 @@ from _common import load_average, machine_summary, print_table  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 
 DRIVER = r"""
-import hashlib, json, sys, time
+import hashlib, json, os, sys, time
 t0 = time.perf_counter()
+src = os.environ.get("SURFVAR_BENCH_SRC")
+if src:      # the baseline's source first, ahead of an editable install's import hook
+    sys.meta_path[:] = [f for f in sys.meta_path if "__editable__" not in getattr(f, "__module__", "")]
+    sys.path.insert(0, src)
+import surfvar
 from surfvar.analysis import montecarlo as mc
 run, band, trials, jobs, sched = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
 res = mc.montecarlo(run, bands=[band], trials=trials, seed=0, jobs=jobs, scheduler=(sched or None))
@@ -58,7 +64,7 @@ from surfvar.analysis.rundir import RunDir
 text = RunDir(run).trials_csv(bd["key"]).read_text(encoding="utf-8")
 print("RESULT " + json.dumps({"wall": wall, "trials_s": bd["trace"]["seconds"], "accepted": bd["accepted_trials"],
       "escaped": bd["escaped_trials"], "lps": bd["trace"].get("exact_tilt_lps"), "executor": res.summary["settings"]["executor"],
-      "sha": hashlib.sha256(text.encode()).hexdigest(), "csv": text}))
+      "sha": hashlib.sha256(text.encode()).hexdigest(), "csv": text, "surfvar": surfvar.__file__}))
 """
 
 
@@ -93,6 +99,8 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline-trials", type=int, default=160)
     ap.add_argument("--hogs", type=int, default=1, help="busy processes for the loaded rows (0: no loaded rows)")
     ap.add_argument("--no-blas-default", action="store_true", help="skip the BLAS-default rows")
+    ap.add_argument("--blas-default-trials", type=int, default=160,
+                    help="trials of the BLAS-default rows (OpenBLAS's thread pool makes them several times slower)")
     ap.add_argument("--dask", action="store_true", help="also a Dask LocalCluster of max(--jobs) workers (quiet)")
     ap.add_argument("--cli", action="store_true", help="also the whole `surfvar montecarlo RUN --trials N` (quiet, jobs max)")
     args = ap.parse_args(argv)
@@ -113,20 +121,27 @@ def main(argv=None) -> int:
         if args.baseline_rev.lower() != "none":
             base_src = tmp / "baseline"
             base_src.mkdir()
-            arch = subprocess.run(["git", "-C", str(REPO), "archive", args.baseline_rev, "surfvar"],
-                                  capture_output=True)
+            # the package as pyproject.toml's package-dir assembles it: surfvar/ with importers/,
+            # plugins/ and sample_systems/ inside
+            parts = {"surfvar": "surfvar", "importers": "surfvar/importers", "plugins": "surfvar/plugins",
+                     "sample_systems": "surfvar/sample_systems"}
+            arch = subprocess.run(["git", "-C", str(REPO), "archive", args.baseline_rev, *parts], capture_output=True)
             if arch.returncode != 0:
                 print(f"baseline {args.baseline_rev}: git archive failed ({arch.stderr.decode()[-200:]}); no baseline")
                 base_src = None
             else:
-                subprocess.run(["tar", "-x", "-C", str(base_src)], input=arch.stdout, check=True)
+                stage = tmp / "stage"
+                stage.mkdir()
+                subprocess.run(["tar", "-x", "-C", str(stage)], input=arch.stdout, check=True)
+                for src_dir, dst in parts.items():
+                    shutil.move(str(stage / src_dir), str(base_src / dst))
         configs = []          # (name, path, jobs, blas, sched, trials, loaded)
         loads = [False] + ([True] if args.hogs > 0 else [])
         for loaded in loads:
             for j in args.jobs:
                 configs.append(("fast", j, "pinned", "", args.trials, loaded))
                 if not args.no_blas_default:
-                    configs.append(("fast", j, "default", "", args.trials, loaded))
+                    configs.append(("fast", j, "default", "", args.blas_default_trials, loaded))
                 if base_src is not None:
                     configs.append(("baseline", j, "pinned", "", args.baseline_trials, loaded))
         if args.dask:
@@ -147,11 +162,15 @@ def main(argv=None) -> int:
                     env.pop("SURFVAR_MC_BLAS", None)
                     if blas == "default":
                         env["SURFVAR_MC_BLAS"] = "default"
+                    env.pop("SURFVAR_BENCH_SRC", None)
                     if name == "baseline":
-                        env["PYTHONPATH"] = str(base_src) + os.pathsep + env.get("PYTHONPATH", "")
+                        env["SURFVAR_BENCH_SRC"] = str(base_src)
                     la = load_average()
                     wall, cpu, out = _measure([sys.executable, "-c", DRIVER, str(d), args.band, str(n), str(j), sched], env)
                     r = json.loads(next(ln for ln in out.splitlines() if ln.startswith("RESULT "))[7:])
+                    want = base_src if name == "baseline" else REPO
+                    if not Path(r["surfvar"]).resolve().is_relative_to(Path(want).resolve()):
+                        raise SystemExit(f"{name}: imported surfvar from {r['surfvar']}, not from {want}")
                     r.update(cpu=cpu, load=la, wall_outer=wall)
                     results[c].append(r)
                     print(f"  run {rep + 1}: {name} jobs={j} BLAS {blas}{' dask' if sched else ''}"
@@ -190,8 +209,7 @@ def main(argv=None) -> int:
         print_table(["path", "jobs", "BLAS", "machine", "trials", "wall s", "CPU s", "trials s", "CPU ms/trial",
                      f"wall for {args.trials}", "exact tilts/trial", "load", "walls"], rows,
                     title=f"\nband sampler, band {args.band}, {args.trials} trials, medians of {max(1, args.repeat)} "
-                          f"(baseline {args.baseline_rev}: {args.baseline_trials} trials; its wall for {args.trials} = "
-                          "wall + trials s × (ratio − 1))")
+                          f"(rows of fewer trials, scaled: wall for {args.trials} = wall + trials s × (ratio − 1))")
         if cli_runs:
             print(f"\n`surfvar montecarlo RUN --trials {args.trials} --jobs {max(args.jobs)}` (both bands, figures, report): "
                   f"wall {med([w for w, _, _ in cli_runs]):.1f} s, CPU {med([c for _, c, _ in cli_runs]):.1f} s "
@@ -205,7 +223,10 @@ def main(argv=None) -> int:
                 for r in rs[:1]:
                     name, j, blas, sched, n, loaded = c
                     if name == "fast":
-                        same = "bit for bit" if r["sha"] == ref["sha"] else "differs"
+                        la, lb = ref["csv"].splitlines(), r["csv"].splitlines()
+                        k = min(len(la), len(lb))
+                        diff = sum(1 for x, y in zip(la[:k], lb[:k]) if x != y)
+                        same = f"bit for bit ({k - 1} trials)" if diff == 0 else f"{diff} of {k - 1} rows differ"
                         arows.append([name, ("dask " if sched else "") + str(j), blas, "loaded" if loaded else "quiet",
                                       same, "-", "-", "-"])
                     else:
