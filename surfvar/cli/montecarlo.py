@@ -83,6 +83,34 @@ def _band_table(con, bands: list, doc: dict) -> None:
                   f"{100 * iv[1]:.0f} % (more --trials narrow it)")
 
 
+def _worst_table(con, doc: dict) -> None:
+    """``--sampler worst``: the analysis's stored worst errors re-traced, per band."""
+    from rich.table import Table
+
+    rs = doc.get("ray_set") or {}
+    con.print(f"[bold]{doc.get('system')}[/bold] surface {doc['surface']}: the analysis's worst errors of each band "
+              f"re-traced on fields {rs.get('fields')} × pupil {rs.get('pupil')} ({doc['fields']} fields × "
+              f"{doc['rays_per_field']} rays"
+              + (", independent of the analysis's" if rs.get("independent") else ", the analysis's own rays")
+              + f"); exact best-tilt PV in every field; W {doc['threshold_waves']:g} λ; {doc['settings'].get('executor')}")
+    t = Table(show_header=True, header_style="bold")
+    for col in ("band", "errors", "inside envelope", "worst PV (λ)", "/ W", "worst error", "worst field",
+                "> W", "> 1.01 W", "analysis worst (λ)", "time (s)"):
+        t.add_column(col, justify="right")
+    for bd in doc["bands"]:
+        b = bd["band"]
+        wf = bd.get("worst_field")
+        t.add_row(f"{b['lo']:g}:{b['hi']:g}", str(bd["errors_traced"]), str(bd["inside_envelope"]),
+                  fmt(bd.get("worst_pv_waves"), ".4f", inf=False), fmt(bd.get("worst_over_threshold"), ".4f", inf=False),
+                  "-" if bd.get("worst_error") is None else str(bd["worst_error"]),
+                  "-" if not wf else f"({wf[0]:g}, {wf[1]:g})",
+                  ("[red]" if bd["above_threshold"] else "") + str(bd["above_threshold"]),
+                  str(bd["above_threshold_by_more_than_1pct"]),
+                  fmt(bd.get("analysis_worst_pv_waves"), ".4f", inf=False), fmt(bd["trace"]["seconds"], ".1f", inf=False))
+    con.print(t)
+    con.print(f"results in {doc.get('path', 'RUN_DIR/montecarlo/worst_errors.yaml')} and the per-error CSVs beside it")
+
+
 @app.command("montecarlo")
 def montecarlo_cmd(
     run_dir: Path = typer.Argument(..., help="Run directory written by `surfvar analyze`."),
@@ -95,7 +123,7 @@ def montecarlo_cmd(
     scheduler: Optional[str] = typer.Option(None, "--scheduler", metavar="ADDR", help="Dask: 'local' or an address (extra 'distributed')."),
     resume: bool = typer.Option(False, "--resume", help="Keep finished trials and compute the rest."),
     threshold: Optional[float] = typer.Option(None, "--threshold", metavar="W", help="W in waves (default: the analysis's)."),
-    sampler: Optional[str] = typer.Option(None, "--sampler", metavar="KIND", help="band (guaranteed runs) | stress (paper runs)."),
+    sampler: Optional[str] = typer.Option(None, "--sampler", metavar="KIND", help="band (guaranteed runs) | stress (paper runs) | worst (the analysis's worst errors re-traced)."),
     walk_steps: int = typer.Option(4, "--walk-steps", metavar="N", help="Hit-and-run moves per trial (stress)."),
     fields: Optional[str] = typer.Option(None, "--fields", metavar="SPEC", help="Field grid of the trials (default: README)."),
     pupil: Optional[str] = typer.Option(None, "--pupil", metavar="SPEC", help="Pupil grid of the trials (default: README)."),
@@ -146,6 +174,12 @@ def montecarlo_cmd(
         console(stderr=True, min_width=80).print(f"[yellow]interrupted:[/yellow] {escape(str(exc))}")
         raise typer.Exit(130) from None
     doc = res.summary
+    if doc.get("kind") == "worst-errors":
+        if as_json:
+            typer.echo(json_text(doc))
+        else:
+            _worst_table(console(min_width=150), dict(doc, path=f"{run_dir}/montecarlo/worst_errors.yaml"))
+        return
     if not no_figures:
         # report.html shows the Monte Carlo beside each band's numbers: rewrite it
         from .report import report_run
