@@ -232,8 +232,10 @@ def test_sampler_worst_retraces_the_stored_worst_errors(run, capsys, monkeypatch
     bd = doc["bands"][0]
     assert bd["errors_listed"] == 21 and bd["errors_traced"] == 20 and bd["errors_null"] == 1
     assert (RunDir(run).montecarlo_yaml.read_text(encoding="utf-8") if before is not None else None) == before
-    saved = yaml.safe_load((RunDir(run).montecarlo / "worst_errors.yaml").read_text(encoding="utf-8"))
+    saved = yaml.safe_load(RunDir(run).worst_errors_yaml.read_text(encoding="utf-8"))
     assert saved["bands"][0]["worst_pv_waves"] == bd["worst_pv_waves"]
+    # the analysis it checked, as montecarlo.yaml names it (a re-analysis with other inputs drops both)
+    assert saved["analysis_inputs_hash"] == RunDir(run).recorded_inputs_hash() is not None
     # an independent re-trace: the exact tracer on the same rays, the tilt LP written above
     system = off_axis_mirror()
     ev = prepare(system, 2, "grid:2x2", "polar:14x8")

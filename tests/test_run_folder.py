@@ -126,6 +126,32 @@ def test_the_same_inputs_keep_their_finished_bands_and_a_stale_montecarlo_is_dro
     assert "bands/slope_6_8.yaml" not in files
 
 
+def test_the_worst_errors_retraced_go_with_the_analysis_they_checked(tmp_path):
+    """``--sampler worst`` writes montecarlo/worst_errors.yaml and <key>_worst.csv (wip-mcspeed);
+    one run per folder (wip-report) drops them with the rest of the Monte Carlo when the analysis
+    changes, and keeps them for the same inputs; the yaml's analysis_inputs_hash decides, as
+    montecarlo.yaml's does."""
+    from surfvar.analysis.rundir import RunDir
+
+    rd = RunDir(tmp_path / "run")
+    rd.montecarlo.mkdir(parents=True)
+    worst = [rd.worst_errors_yaml, rd.worst_csv("slope_2_4"), rd.worst_csv("slope_6_8")]
+    for p in worst[1:]:
+        p.write_text("error,worst_pv_waves\n0,0.5\n")
+    notes = rd.montecarlo / "my_worst.csv"                  # not of the schema: never listed
+    notes.write_text("mine\n")
+
+    def stale(made_for, previous):
+        rd.worst_errors_yaml.write_text(yaml.safe_dump({"kind": "worst-errors", "analysis_inputs_hash": made_for}))
+        return set(rd.stale_files(["slope_2_4"], "h1", previous))
+
+    assert not set(worst) & stale("h1", "h1")               # the same analysis: kept
+    assert set(rd.worst_files()) == set(worst)
+    assert set(worst) <= stale("h0", "h1")                  # made for other inputs
+    assert set(worst) <= stale("h1", "h0")                  # a re-analysis with other inputs
+    assert notes not in stale("h0", "h0")
+
+
 def test_a_second_surface_is_refused_in_one_line(tmp_path):
     r = run_cli(["analyze", "two-mirror", "--surface", "M1", "--surface", "M2", "--threshold", "0.6", "--band", "1:2",
                  "-o", tmp_path / "run"], tmp_path)

@@ -15,6 +15,8 @@ Layout (all files written atomically)::
     RUN_DIR/montecarlo/traditional_trials.csv       the traditional trials at σ_90
     RUN_DIR/montecarlo/traditional_evaluations.csv  every σ evaluated (reused on resume)
     RUN_DIR/montecarlo/traditional_state.yaml
+    RUN_DIR/montecarlo/worst_errors.yaml       ``--sampler worst``: the analysis's worst errors re-traced
+    RUN_DIR/montecarlo/<key>_worst.csv         one row per re-traced worst error of a band
     RUN_DIR/figures/*.png                      figures (analyze, montecarlo and report write them; names:
                                                SYSTEM_FIGURES, BAND_FIGURES, MONTECARLO_FIGURES, RUN_FIGURES)
     RUN_DIR/report.html                        the report page of ``surfvar report``
@@ -62,6 +64,7 @@ REPORT = "report.html"
 MONTECARLO_YAML = "montecarlo.yaml"
 MONTECARLO = "montecarlo"
 TRADITIONAL = "traditional"
+WORST_ERRORS_YAML = "worst_errors.yaml"
 INVERT_YAML = "invert.yaml"
 INVERT_MAPS = "invert_maps.csv"
 INVERT_SURFACE = "invert_surface.csv"
@@ -218,6 +221,15 @@ class RunDir:
         return self.montecarlo / f"{_component(key, 'trials key')}_state.yaml"
 
     @property
+    def worst_errors_yaml(self) -> Path:
+        """``--sampler worst``: the analysis's stored worst errors re-traced (all bands)."""
+        return self.montecarlo / WORST_ERRORS_YAML
+
+    def worst_csv(self, key: str) -> Path:
+        """``--sampler worst``: one row per re-traced worst error of band ``key``."""
+        return self.montecarlo / f"{_component(key, 'band key')}_worst.csv"
+
+    @property
     def traditional_trials(self) -> Path:
         return self.trials_csv(TRADITIONAL)
 
@@ -274,7 +286,8 @@ class RunDir:
 
     def montecarlo_files(self) -> list[Path]:
         """montecarlo.yaml, every trial CSV, state and evaluation file of ``montecarlo/``, and the
-        Monte Carlo figures (those that exist)."""
+        Monte Carlo figures (those that exist); not the files of ``--sampler worst``
+        (:meth:`worst_files`)."""
         import re
 
         out = [self.montecarlo_yaml] if self.montecarlo_yaml.is_file() else []
@@ -283,6 +296,15 @@ class RunDir:
             out += sorted(p for p in self.montecarlo.iterdir() if p.is_file() and pat.fullmatch(p.name))
         mc_fig = re.compile(rf"(?:{_KEY}_(?:trials|vs_{TRADITIONAL})|{TRADITIONAL}_trials)\.png")
         out += [p for p in self.schema_figures() if mc_fig.fullmatch(p.name)]
+        return out
+
+    def worst_files(self) -> list[Path]:
+        """What ``surfvar montecarlo --sampler worst`` wrote: worst_errors.yaml and every band's
+        ``<key>_worst.csv`` (those that exist)."""
+        out = [self.worst_errors_yaml] if self.worst_errors_yaml.is_file() else []
+        if self.montecarlo.is_dir():
+            out += sorted(p for p in self.montecarlo.glob("*_worst.csv")
+                          if p.is_file() and re.fullmatch(rf"{_KEY}_worst\.csv", p.name))
         return out
 
     def recorded_inputs_hash(self) -> str | None:
@@ -302,8 +324,10 @@ class RunDir:
         * ``sweep.png`` when the run has one band (the report draws it for two or more);
         * with other inputs than ``previous_hash`` (the summary.yaml found before writing) or a
           montecarlo.yaml made for other inputs: the Monte Carlo (montecarlo.yaml, ``montecarlo/``,
-          its figures); with other inputs also every figure (the report redraws the current
-          run's), the specification sheet (spec.html, spec.md, its figure) and ``check/``'s figures.
+          its figures); likewise the worst errors re-traced (worst_errors.yaml and its CSVs) with
+          other inputs or a worst_errors.yaml made for other inputs; with other inputs also every
+          figure (the report redraws the current run's), the specification sheet (spec.html,
+          spec.md, its figure) and ``check/``'s figures.
         """
         import yaml
 
@@ -323,15 +347,22 @@ class RunDir:
                 out += sorted(p for p in d.glob("*.csv") if re.fullmatch(_KEY, p.stem) and p.stem not in keys)
         figs = self.schema_figures()
         other_run = previous_hash is not None and previous_hash != inputs_hash
-        mc_hash = None
-        if self.montecarlo_yaml.is_file():
+
+        def made_for(path: Path) -> str | None:
+            """The analysis_inputs_hash a Monte Carlo file records (None: none recorded)."""
+            if not path.is_file():
+                return None
             try:
-                mc_hash = (yaml.safe_load(self.montecarlo_yaml.read_text(encoding="utf-8")) or {}).get(
-                    "analysis_inputs_hash")
+                return (yaml.safe_load(path.read_text(encoding="utf-8")) or {}).get("analysis_inputs_hash")
             except (OSError, yaml.YAMLError, AttributeError):
-                mc_hash = "unreadable"
+                return "unreadable"
+
+        mc_hash = made_for(self.montecarlo_yaml)
         if other_run or (mc_hash is not None and mc_hash != inputs_hash):
             out += self.montecarlo_files()
+        worst_hash = made_for(self.worst_errors_yaml)
+        if other_run or (worst_hash is not None and worst_hash != inputs_hash):
+            out += self.worst_files()
         if other_run:
             out += figs
             # what `surfvar check` and `surfvar spec` made from the other run's bands

@@ -97,7 +97,7 @@ def run_worst_band(runner: Runner, ctx: RayContext, entry: dict, threshold: floa
     fx, fy = np.asarray(ctx.setup.fields.x, float), np.asarray(ctx.setup.fields.y, float)
     fails = ~np.isfinite(worst) | (worst > threshold)
     rd = RunDir(run) if run is not None else None
-    csv_path = rd.montecarlo / f"{b.key}_worst.csv" if rd is not None else None
+    csv_path = rd.worst_csv(b.key) if rd is not None else None
     if csv_path is not None:
         header = (["error", "inside_envelope", "worst_pv_waves", "worst_field", "lost_rays", "exact_retrace"]
                   + [f"pv_f{i}" for i in range(F)] + [f"worst_pv_{r}" for r in REFERENCES])
@@ -151,6 +151,8 @@ def run_worst(run, summary: dict, entries: list, ctx: RayContext, analysis_setup
     inputs = summary["inputs"]
     doc = {"kind": "worst-errors", "surfvar_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
            "system": inputs.get("system"), "system_sha256": inputs["system_sha256"], "surface": ctx.k,
+           # the analysis these results belong to (a re-analysis with other inputs drops them)
+           "analysis_inputs_hash": (summary.get("provenance") or {}).get("inputs_hash"),
            "threshold_waves": float(threshold), "analysis_threshold_waves": float(inputs["threshold_waves"]),
            "fields": ctx.F, "rays_per_field": ctx.R, "wavelength_um": ctx.wavelength_um, "ray_set": ray_set,
            "settings": {"sampler": "worst", "jobs": None, "scheduler": scheduler}, "bands": []}
@@ -166,7 +168,7 @@ def run_worst(run, summary: dict, entries: list, ctx: RayContext, analysis_setup
             pv[bd["key"]] = arr["pv"]
     doc["seconds"] = time.perf_counter() - t0
     if run is not None:
-        path = RunDir(run).montecarlo / "worst_errors.yaml"
+        path = RunDir(run).worst_errors_yaml
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(path, yaml.safe_dump(doc, sort_keys=False))
     return doc, worst_pv, pv
