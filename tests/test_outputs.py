@@ -208,6 +208,14 @@ def test_invert_outputs_hold_the_recovered_wavefronts(tmp_path, monkeypatch):
         ev = evaluate(setup, err0.with_coefficients(inv["methods"][method]["coefficients_mm"]))
         change = (setup.T0 - ev.T)[:setup.R] / setup.wavelength_mm
         np.testing.assert_allclose(table[col], change, rtol=0, atol=1e-9)
+    # the recovered surface maps the figure's third row shows: the sag of those coefficients
+    surf = np.genfromtxt(tmp_path / "inv" / "invert_surface.csv", delimiter=",", names=True)
+    on = np.isfinite(surf["realray_um"])
+    assert on.mean() > 0.5 and np.array_equal(on, np.isfinite(surf["normal_um"]))
+    for method, col in (("real-ray", "realray_um"), ("normal-projection", "normal_um")):
+        e = err0.with_coefficients(inv["methods"][method]["coefficients_mm"])
+        np.testing.assert_allclose(surf[col][on], e.sag(surf["x_mm"][on], surf["y_mm"][on]) * 1e3, rtol=0, atol=1e-9)
+    assert inv["system"] == sysm.name
 
 
 # ---------------------------------------------------------------------------------------------
@@ -299,13 +307,19 @@ def test_a_band_whose_surfaces_fail_W_is_flagged_and_exits_3(tmp_path):
     r = run_cli(["analyze", "--envelope", "paper", "two-mirror", "--surface", "M2", "--threshold", "0.6", "--band", "0:0.5", "--band",
                  "50:60", *SMALL, "--no-figures", "-o", run], cwd=tmp_path)
     assert r.returncode == 3, (r.returncode, r.stderr[-2000:])
-    assert re.search(r"warning: band 50:60 is not to be trusted: upper: forward max PV \d\.\d{4} λ exceeds W = 0\.6",
-                     r.stdout), r.stdout
+    text = " ".join(r.stdout.split())
+    assert re.search(r"warning: band 50:60 is not to be trusted: envelope: .*; upper: forward max PV \d\.\d{4} λ "
+                     r"exceeds W = 0\.6", text), r.stdout
     assert "exit status 3" in r.stdout
     doc = yaml.safe_load((run / "summary.yaml").read_text(encoding="utf-8"))
     ok, bad = doc["bands"]
-    assert ok["stats"]["trusted"] is True and ok["warnings"] == []
-    assert bad["stats"]["trusted"] is False and len(bad["warnings"]) == 2
+    # both paper envelopes can reach a PV above W (first order): flagged, but the gentle band's
+    # own surfaces keep their bounds
+    env = [w for w in ok["warnings"] if w.startswith("envelope: ")]
+    assert ok["stats"]["envelope_worst_pv_waves"] > 0.6 and len(env) == 1 == len(ok["warnings"])
+    assert f"can reach {ok['stats']['envelope_worst_pv_waves']:.4f} λ PV" in env[0]
+    assert ok["sides"]["upper"]["converged"] and ok["sides"]["lower"]["converged"]
+    assert bad["stats"]["trusted"] is False and len(bad["warnings"]) == 3
     for side in ("upper", "lower"):
         d = bad["sides"][side]
         assert d["forward_max_pv_waves"] > 0.6

@@ -29,11 +29,8 @@ __all__ = ["app", "console", "fmt", "json_text", "ProgressBars", "ProgressLines"
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Freeform-optics surface tolerancing: import, trace, analyze, verify.")
 
-GLASS_FALLBACK_HELP = ("none (default): refuse a catalog glass surfvar does not know; model: use the nd/vd written "
-                       "on a Zemax GLAS line as a model glass (noted on stderr)")
-GLASS_SUBSTITUTE_HELP = ("none (default): refuse a catalog glass the file's catalogs lack; successor: an obsolete "
-                         "SCHOTT glass becomes SCHOTT's lead-free successor (BK7 -> N-BK7); other-catalog: a glass "
-                         "of that name from another catalog; both: 'successor,other-catalog' (noted on stderr)")
+GLASS_FALLBACK_HELP = "none | model: the nd/vd of a Zemax GLAS line for an unknown glass (noted)."
+GLASS_SUBSTITUTE_HELP = "none | successor | other-catalog | both: replace a glass no source has (noted)."
 
 
 def console(stderr: bool = False, min_width: int = 100, soft_wrap: bool = False):
@@ -193,13 +190,35 @@ def load_system(ref: str, glass_catalogs=(), glass_fallback: str = "none", glass
         opts["glass_fallback"] = glass_fallback
     if glass_substitute and glass_substitute.strip().lower() != "none":
         opts["glass_substitute"] = glass_substitute
-    imp = load_file(resolve(ref), kind="system", **opts)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        imp = load_file(resolve(ref), kind="system", **opts)
     if imp.system is None:
         raise InputError(f"{ref}: holds no optical system")
-    for note in imp.notes:
-        if note.startswith(("GLASS FALLBACK", "GLASS SUBSTITUTION", "glass substitution:", "WARNING: ")):
-            console(stderr=True).print(f"[yellow]warning:[/yellow] {note.removeprefix('WARNING: ')}", markup=True,
-                                       highlight=False)
+    shown = [n for n in imp.notes if n.startswith(("GLASS FALLBACK", "GLASS SUBSTITUTION", "glass substitution:",
+                                                   "WARNING: "))]
+    details = [n for n in shown if n.startswith("glass substitution:")]
+    heads = [n for n in shown if n.startswith("GLASS SUBSTITUTION")]
+    if details and heads:
+        # one warning: the summary, then what each replacement is (nd/vd of both, the source)
+        rest = [n for n in shown if n not in details and n not in heads]
+        shown = [heads[0] + " — " + "; ".join(d.removeprefix("glass substitution: ") for d in details)] + rest
+    from rich.markup import escape
+
+    err = console(stderr=True, soft_wrap=True)
+    for note in shown:
+        err.print(f"[yellow]warning:[/yellow] {escape(note.removeprefix('WARNING: '))}", markup=True, highlight=False)
+    # a Python warning an importer raised is printed once, as a line like the others, unless a
+    # note above already says it (the glass warnings repeat the importer's notes)
+    said = " ".join(imp.notes)
+    for w in caught:
+        msg = str(w.message)
+        core = msg.split(": ", 1)[-1]
+        if core in said or msg in said or any(core.startswith(n[:40]) for n in imp.notes if len(n) >= 40):
+            continue
+        err.print(f"[yellow]warning:[/yellow] {escape(msg)}", markup=True, highlight=False)
     return imp.system
 
 

@@ -100,6 +100,9 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         escape rates; :mod:`.band`); it decides pass/fail on the class's reference, so
         ``reference`` only names which of the other PVs are listed. ``"stress"`` (default for a
         paper run): the hit-and-run walk between the band's lower and upper surfaces.
+        ``"worst"``: no random trials: the analysis's stored worst errors of each band
+        (``worst_errors_mm``) re-traced with the exact best-tilt PV in every field
+        (:mod:`.worst`); written to ``montecarlo/worst_errors.yaml``, montecarlo.yaml untouched.
     fields, pupil : str, optional
         The ray set the trials are traced on. Default for the band sampler: an independent,
         denser set than the analysis used (:func:`evaluation_rays`: a grid of one more field
@@ -140,29 +143,42 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
     guaranteed = inputs.get("envelope", "paper") == "guaranteed"
     if sampler is None:
         sampler = "band" if guaranteed else "stress"
-    if sampler == "band" and not guaranteed:
-        raise InputError(f"{run}: --sampler band needs a run of `surfvar analyze --envelope guaranteed` (its bands "
+    if sampler in ("band", "worst") and not guaranteed:
+        raise InputError(f"{run}: --sampler {sampler} needs a run of `surfvar analyze --envelope guaranteed` (its bands "
                          f"record their admissible class); this run used --envelope {inputs.get('envelope', 'paper')}: "
                          "use --sampler stress")
     W = float(inputs["threshold_waves"]) if threshold is None else float(threshold)
     if not (W > 0 and math.isfinite(W)):
         raise InputError(f"threshold must be a positive number of waves, got {threshold}")
     entries = band_entries(run, summary, bands)
+    if sampler == "worst":
+        from .worst import worst_errors
+
+        for e in entries:
+            worst_errors(e)          # InputError now, before any tracing, if a band stores none
     if sampler == "stress":
         for e in entries:
             if e["upper"] is None:
                 raise InputError(f"{run}: band {e['band'].label} is unbounded (any error of its class passes), so it has "
                                  "no envelope for the stress sampler to walk in; use --sampler band")
-    ev_fields, ev_pupil = (evaluation_rays(inputs["fields"], inputs["pupil"]) if sampler == "band"
+    ev_fields, ev_pupil = (evaluation_rays(inputs["fields"], inputs["pupil"]) if sampler in ("band", "worst")
                            else (inputs["fields"], inputs["pupil"]))
     ev_fields, ev_pupil = fields or ev_fields, pupil or ev_pupil
     ctx = build_context(system, int(inputs["surface"]), ev_fields, ev_pupil, float(inputs["wavelength_um"]))
     analysis_setup = None
-    if sampler == "band" and (ev_fields, ev_pupil) != (inputs["fields"], inputs["pupil"]):
+    if sampler in ("band", "worst") and (ev_fields, ev_pupil) != (inputs["fields"], inputs["pupil"]):
         from ..engine import prepare
 
         # the band's class (its SlopeRMS metric) is the analysis's, on the analysis's own rays
         analysis_setup = prepare(system, ctx.k, inputs["fields"], inputs["pupil"], float(inputs["wavelength_um"]))
+    if sampler == "worst":
+        from .worst import run_worst
+
+        wdoc, wpv, pvs = run_worst(run, summary, entries, ctx, analysis_setup, W, jobs, scheduler, progress,
+                                   {"fields": ev_fields, "pupil": ev_pupil, "analysis_fields": inputs["fields"],
+                                    "analysis_pupil": inputs["pupil"],
+                                    "independent": (ev_fields, ev_pupil) != (inputs["fields"], inputs["pupil"])})
+        return MonteCarloResult(wdoc, wpv, pvs, run_dir=run)
     n_trad = int(traditional_trials) if traditional_trials is not None else min(trials, 500)
     if traditional and n_trad < 20:
         raise InputError(f"the traditional tolerance needs at least 20 trials per σ, got {n_trad}")
@@ -176,6 +192,8 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         "kind": "monte-carlo", "surfvar_version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "system": inputs.get("system"), "system_sha256": inputs["system_sha256"], "surface": ctx.k,
+        # the analysis these results belong to (a re-analysis with other inputs drops them)
+        "analysis_inputs_hash": (summary.get("provenance") or {}).get("inputs_hash"),
         "threshold_waves": W,
         "analysis_threshold_waves": float(inputs["threshold_waves"]),
         "fields": ctx.F, "rays_per_field": ctx.R, "wavelength_um": ctx.wavelength_um,
@@ -242,10 +260,37 @@ def montecarlo(run_dir, bands: Sequence[str] | None = None, trials: int = 2000, 
         elif "traditional" in previous and previous["traditional"].get("threshold_waves") == W \
                 and previous["traditional"].get("reference", "chief") == reference:
             annotate(doc["bands"], previous["traditional"])
+    if sampler == "band":
+        _record_band_reference(doc, system, ctx, ev_fields, ev_pupil)
     doc["seconds"] = time.perf_counter() - t_all
     result.summary = merged()
     atomic_write_text(mc_path, yaml.safe_dump(result.summary, sort_keys=False))
     return result
+
+
+def _record_band_reference(doc: dict, system, ctx, fields: str, pupil: str) -> None:
+    """The band sampler decides pass/fail on each band's class reference (``best-tilt`` or
+    ``fixed``), not on ``--reference``: record that as the run's ``reference`` (``per band`` when
+    the bands differ), keep the option as ``settings.reference_listed``, and state the nominal PV
+    on it, over the Monte Carlo's own ray set (``nominal_pv_by_reference`` gains ``best-tilt``:
+    the exact minimum over each field's tilt, :func:`surfvar.analysis.guarantee.best_tilt_pv`)."""
+    refs = sorted({str(bd.get("reference")) for bd in doc["bands"] if bd.get("reference")})
+    if not refs:
+        return
+    doc["settings"]["reference_listed"] = doc["settings"].get("reference")
+    doc["settings"]["reference"] = refs[0] if len(refs) == 1 else "per band"
+    doc["reference"] = doc["settings"]["reference"]
+    if "best-tilt" in refs:
+        from ..engine import prepare
+        from ..guarantee import best_tilt_pv
+
+        setup = prepare(system, ctx.k, fields, pupil, ctx.wavelength_um)
+        T = setup.T0.reshape(setup.F, setup.R)
+        bt = np.array([best_tilt_pv(T[f], setup.pupil.px, setup.pupil.py) for f in range(setup.F)]) / setup.wavelength_mm
+        doc["nominal_pv_by_reference"]["best-tilt"] = {"max": float(bt.max()), "mean": float(bt.mean())}
+    if len(refs) == 1:
+        doc["nominal_pv_waves"] = dict(doc["nominal_pv_by_reference"][refs[0]])
+        doc["pv_definition"] = doc["bands"][0].get("pv_definition", doc.get("pv_definition"))
 
 
 def record_figures(result: MonteCarloResult, paths: Sequence) -> None:
@@ -259,6 +304,8 @@ def record_figures(result: MonteCarloResult, paths: Sequence) -> None:
 
     from ...native import atomic_write_text
 
+    if result.summary.get("kind") != "monte-carlo":     # worst errors: no montecarlo.yaml to list them in
+        return
     rd = RunDir(result.run_dir)
     rel = [rd.relative(p) for p in paths]
     out: dict = {}

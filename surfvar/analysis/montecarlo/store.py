@@ -47,6 +47,12 @@ def load_run(run_dir) -> tuple[dict, object]:
     if system is None:
         raise InputError(f"{sp}: cannot load the analyzed system from inputs.source {source!r}: {errors[0]}")
     h = system_hash(system)
+    recorded_name = inputs.get("system")
+    if h != inputs.get("system_sha256") and recorded_name is not None and recorded_name != system.name:
+        # a run made before untitled prescriptions were named after their file recorded the name blank
+        renamed = system.with_changes(name=recorded_name)
+        if system_hash(renamed) == inputs.get("system_sha256"):
+            system, h = renamed, inputs["system_sha256"]
     if h != inputs.get("system_sha256"):
         raise InputError(f"{sp}: the system at {source!r} has changed since the analysis (sha256 {h[:12]}… "
                          f"!= recorded {str(inputs.get('system_sha256'))[:12]}…); re-run the analysis")
@@ -85,7 +91,7 @@ def band_entries(run: Path, summary: dict, selection: Sequence[str] | None) -> l
         p = RunDir(run).band(b.key)
         if not p.is_file():
             raise InputError(f"{run}: band {b.label} has no {p.relative_to(run)} (the band's surfaces)")
-        d = yaml.safe_load(p.read_text(encoding="utf-8"))
+        d = yaml.load(p.read_text(encoding="utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
         es = d.get("error_surface") if isinstance(d, dict) else None
         sides = isinstance(es, dict) and "upper" in es and "lower" in es
         # an unbounded guaranteed band has no envelope, only the basis of its class
