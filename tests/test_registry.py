@@ -241,3 +241,35 @@ def test_example_package_installs_and_registers(tmp_path):
     rows = {(r["group"], r["name"]): r for r in __import__("json").loads(out.stdout)}
     assert rows[("surfvar.bases", "broken")]["status"] == "broken"
     assert rows[("surfvar.bases", "chebyshev")]["status"] == "ok"
+
+
+def test_example_class_package_installs_and_an_analysis_uses_it(tmp_path):
+    """pip-install the example third-party class into a target dir: ``surfvar plugins --json``
+    lists it beside the bundled classes, and a guaranteed analysis reads its bands in it."""
+    src = tmp_path / "src"
+    shutil.copytree(REPO / "examples" / "surfvar-sagrms", src,
+                    ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
+    target = tmp_path / "site"
+    proc = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q",
+                           "--target", str(target), str(src)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.skip(f"pip could not build the example package (offline?): {proc.stderr[-500:]}")
+    env = dict(os.environ, PYTHONPATH=str(target))
+    cli = [sys.executable, "-c", "from surfvar.cli import main; main()"]
+    out = subprocess.run(cli + ["plugins", "--json"], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    rows = {(r["group"], r["name"]): r for r in __import__("json").loads(out.stdout)}
+    assert rows[("surfvar.classes", "sag-rms")]["distribution"] == "surfvar-sagrms"
+    for name in ("slope-rms", "slope-max", "height-rms"):
+        assert rows[("surfvar.classes", name)]["distribution"] == "surfvar"
+    out = subprocess.run(cli + ["analyze", "off-axis-parabola", "--surface", "2", "--threshold", "1.0",
+                                "--class", "sag-rms", "--band", "0:5", "--terms", "15", "--fields", "system",
+                                "--pupil", "polar:8x6", "--coverage", "analysis", "-o", str(tmp_path / "run"),
+                                "--no-figures", "--json"], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    summary = __import__("json").loads(out.stdout)
+    bd = summary["bands"][0]
+    assert bd["error_class"]["name"] == "sag-rms" and bd["stats"]["class"] == "sag-rms"
+    # the class alone at 5 nm RMS: its certified worst case is at most W, or an envelope was found
+    st = bd["stats"]
+    assert st["unbounded"] or st["worst_pv_certified_waves"] <= 1.0

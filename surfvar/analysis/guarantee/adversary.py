@@ -31,7 +31,7 @@ from .certify import InnerProblem, whitened_rows
 from .rays import trace_field
 from .tilt import best_tilt
 
-__all__ = ["WorstError", "search_field", "admissible", "real_pv", "ADVERSARY_STEPS"]
+__all__ = ["WorstError", "search_field", "admissible", "real_pv", "class_pair_error", "ADVERSARY_STEPS"]
 
 ADVERSARY_STEPS = 3         # ascent steps per start
 LINE_SEARCH = (1.0, 0.5)
@@ -162,3 +162,21 @@ def _first_order_pv(model, alphas, f) -> float:
     if model.reference == "best-tilt":
         return best_tilt(T, cr.px[sl], cr.py[sl])[0] / model.lam
     return float(T.max() - T.min()) / model.lam
+
+
+def class_pair_error(model, f: int, i: int, j: int) -> WorstError:
+    """The class alone's worst error of the ray pair (i, j) of field f — per surface the member of
+    its ellipsoid that maximizes the pair's first-order path difference, ``y = S·v/‖v‖`` with
+    ``v = g_i p_i − g_j p_j`` in whitened coordinates (closed form) — traced with real rays."""
+    alphas = []
+    for s in model.surfaces:
+        L, radius = s.cls.ellipsoid()
+        Pw, _ = whitened_rows(s, np.array([i, j]))
+        v = s.g[i] * Pw[0] - s.g[j] * Pw[1]
+        nv = float(np.linalg.norm(v))
+        a = np.zeros(s.n)
+        if nv > 0 and math.isfinite(radius):
+            a[s.cls.terms] = L @ (radius * v / nv)
+        alphas.append(a)
+    pv, _, _, _ = real_pv(model, alphas, f)
+    return WorstError(f, float(pv), float(_first_order_pv(model, alphas, f)), alphas, 0)

@@ -444,7 +444,7 @@ def _field_class_max(A, C, Cs, groups, level, max_blocks: int = 400):
     return best, bi, bj, (best if upper is None else max(best, upper))
 
 
-def class_alone(model, threshold: float, exact: bool = True):
+def class_alone(model, threshold: float, exact: bool = True, max_blocks: int = 400):
     """The class's own worst case (no envelope), first order plus margins: per field the largest
     ``ΔT0 + up_i + down_j + Σ_s S_s ‖c_s,i − c_s,j‖`` over ray pairs (ellipsoid classes — a
     relaxation of the others, so still a bound; a class with an uncapped term is unbounded alone),
@@ -472,14 +472,14 @@ def class_alone(model, threshold: float, exact: bool = True):
             Pw, _ = whitened_rows(s, rows)
             Cs.append(s.cls.ellipsoid()[1] * (s.g[rows][:, None] * Pw))
         groups = _clusters(cr.px[rows], cr.py[rows])
-        v, i, j, up = _field_class_max(A, C, Cs, groups, level)
+        v, i, j, up = _field_class_max(A, C, Cs, groups, level, max_blocks)
         if model.reference == "best-tilt" and (level is None or v > level):
             # the tilt of the whole wavefront removed, margins per field
             _, parts = _tilt_rows(model, f)
             mf = float(np.max(model.up[sl]) + np.max(model.down[sl]))
             Ct = [s.cls.ellipsoid()[1] * c for s, (c, _) in zip(model.surfaces, parts)]
             T0 = model.T0[rows]
-            v2, i2, j2, up2 = _field_class_max(T0, T0, Ct, groups, None if level is None else level - mf)
+            v2, i2, j2, up2 = _field_class_max(T0, T0, Ct, groups, None if level is None else level - mf, max_blocks)
             if v2 + mf < v:
                 v, i, j, up = v2 + mf, i2, j2, up2 + mf
         pv[f] = v / lam

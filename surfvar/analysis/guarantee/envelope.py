@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...errors import AnalysisError
-from .adversary import search_field
+from .adversary import class_pair_error, search_field
 from .certify import certify, class_alone, lsq_field, tighten
 from .lp import PointwiseLP
 from .model import Surface, build_model, nominal_room
@@ -41,6 +41,7 @@ SIGMA_MAX_K = 6 * SIGMA_STEPS   # at most σ = 64
 QUANTUM_UM = 1e-9         # envelope coefficients are rounded to this (µm)
 LP_INSIDE = 1e-6          # the pointwise LP aims at W·(1 − this)
 ENVELOPE_TERMS = 45       # envelope maps: the first 45 columns of the uniform basis (Zernike n ≤ 8) by default
+CLASS_REPORT_BLOCKS = 40  # a bounded band's class-alone figure (report only): cluster pairs solved per field, then an upper bound
 ADVERSARY_WINDOW = 0.05   # waves: fields whose certified bound is within this of W are searched with real rays
 ADVERSARY_FIELDS = 4      # at most this many fields searched per band (the ones with the largest bounds)
 REAL_RAY_ROUNDS = 3       # real-ray search rounds: an excess over W lowers the target by it and the band is found again
@@ -162,7 +163,7 @@ class GuaranteeRun:
             r = self._band(classes, threshold, target, containing if rnd == 0 else None, progress)
             real = max((w.pv_waves for w in r.worst), default=-math.inf)
             r.real_excess = max(real - threshold, 0.0) if math.isfinite(real) else 0.0
-            if r.real_excess <= 0.0 or not r.exists or r.unbounded:
+            if r.real_excess <= 0.0 or not r.exists:
                 return r
             target = target - r.real_excess - 1e-4 * threshold
         return r
@@ -179,18 +180,24 @@ class GuaranteeRun:
             return BandGuarantee(classes, False, False, None, None, None, model.pvm.copy(), np.full(F, math.nan), [],
                                  {}, math.nan, margins_max, float(model.pvm.max()), seconds=secs)
         t = time.perf_counter()
-        quick, _, _ = class_alone(model, target, exact=False)
-        # -inf: a field with no pair above W; +inf: an uncapped class; NaN: not searched (a field above)
+        _, _, quick = class_alone(model, target, exact=False)
+        # per field an upper bound of the class alone (where the search was cut short, the bound of
+        # the next cluster pair): -inf no pair above W; +inf an uncapped class; NaN not searched
         unbounded = bool(np.all(quick <= target))
         # the class's own worst case for the report: exact when the band is unbounded, else the best
         # pair found by a bounded search and an upper bound
-        cw, cpairs, cw_up = class_alone(model, target, exact=True)
+        cw, cpairs, cw_up = class_alone(model, target, exact=True, max_blocks=400 if unbounded else CLASS_REPORT_BLOCKS)
         secs["class_alone"] = time.perf_counter() - t
         t0 = nominal_room(model, target)
         if unbounded:
+            # the class's own worst pair errors of the fields nearest W, traced with real rays
+            t = time.perf_counter()
+            order = np.argsort(-np.nan_to_num(cw, nan=-np.inf), kind="stable")[:ADVERSARY_FIELDS]
+            worst = [class_pair_error(model, int(f), *cpairs[int(f)]) for f in order if cpairs[int(f)]]
+            secs["real_rays"] = time.perf_counter() - t
             return BandGuarantee(classes, True, True, None, None, None, cw.copy(), cw.copy(),
                                  [[(float(cw[f]), *cpairs[f])] if cpairs[f] else [] for f in range(F)], {}, t0,
-                                 margins_max, seconds=secs)
+                                 margins_max, seconds=secs, worst=worst, target=target)
         t = time.perf_counter()
         if self.lp is None:
             self.lp = PointwiseLP(model)
