@@ -38,30 +38,39 @@ def main() -> None:
     ap.add_argument("--load", type=int, default=0, help="busy processes running beside the benchmark")
     ap.add_argument("--fields", default="grid:5x7")
     ap.add_argument("--pupil", default="polar:45x45")
+    ap.add_argument("--analysis-rays", action="store_true", help="guaranteed envelope on the analysis rays only "
+                    "(--coverage analysis)")
     args = ap.parse_args()
     bands = args.band or ["0:0.5", "1:1.5", "6:8"]
 
     import numpy as np
     import surfvar
+    from surfvar import registry
     from surfvar.analysis import tolerance
-    from surfvar.analysis.bands import make_error_surface, parse_band
-    from surfvar.analysis.engine import footprint_grid, prepare
-    from surfvar.analysis.guarantee import guaranteed_envelope
+    from surfvar.analysis.bands import parse_band
+    from surfvar.analysis.engine import prepare
+    from surfvar.analysis.guarantee.envelope import GuaranteeRun
     from surfvar.analysis.montecarlo.blas import OneBlasThread
 
     system = surfvar.load("two-mirror")
     k = system.resolve_surface("M2")
     setup = prepare(system, k, args.fields, args.pupil)
-    err = make_error_surface("zernike", 70, setup.footprint, setup.x0, setup.y0, True, None)
-    X, Y, mask = footprint_grid(setup)
-    Bg = err.design(X[mask], Y[mask], derivatives=False)[0]
+    t = time.perf_counter()
+    with OneBlasThread():
+        grun = GuaranteeRun(system, [k], setup.fields, setup.pupil, setup.wavelength_um, registry.get_basis("zernike"),
+                            70, [setup.footprint], "piston-tilt", dense=not args.analysis_rays)
+    print(f"check rays and spaces (once per analysis, not in the rows): {time.perf_counter() - t:.1f} s, "
+          f"{grun.cr.N} check rays over {grun.cr.F} fields", flush=True)
+    cls = registry.get_class("slope-rms")
     results: dict = {}
 
     def guaranteed(band):
         def run(_):
-            g = guaranteed_envelope(setup, err, parse_band(band), 0.6, "piston-tilt")
-            w = None if g.unbounded else float(np.sqrt(np.mean((Bg @ (g.au - g.al)) ** 2)) * 1e3)
-            results[("guaranteed", band)] = (w, float(np.nanmax(g.worst_real)))
+            b = parse_band(band)
+            grun.lp = None                      # cold: no LP kept warm from an earlier band
+            r = grun.band(grun.bind(cls, b.lo, b.hi), 0.6)
+            w = None if r.unbounded else float(r.au[0][0] - r.al[0][0]) * 1e3
+            results[("guaranteed", band)] = (w, max((x.pv_waves for x in r.worst), default=float("nan")))
         return run
 
     def paper(band):
@@ -115,7 +124,7 @@ def main() -> None:
     print(f"load average at the end: {load_average()}; busy processes beside the run: {args.load}; "
           f"median of {args.repeat} runs")
     print_table(["band", "BLAS", "paper s", "guaranteed s", "ratio", "paper width RMS µm",
-                 "guaranteed width RMS µm", "paper env. worst PV λ (1st order)", "guaranteed worst PV λ (real)"],
+                 "guaranteed mean width µm", "paper env. worst PV λ (1st order)", "guaranteed worst PV λ (real)"],
                 rows, title="seconds per band: guaranteed envelope beside the paper's (baseline)")
 
 
