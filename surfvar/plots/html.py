@@ -394,31 +394,59 @@ def _guaranteed_rows(bd: dict, threshold: float, field_kind: str = "angle") -> l
     cls = bd.get("error_class") or {}
     ref = st.get("reference") or "fixed"
     rows = []
-    cap = cls.get("cap_value")
-    what = (f"SlopeRMS ≤ {_num(cap * 1e6 if cap is not None else None)} µrad" if cls.get("cap") == "slope"
-            else "the band's terms, no cap")
+    words = cls.get("words") or {}
+    if words.get("summary"):
+        what = html.escape(str(words["summary"]))
+    else:                                   # a band file of an earlier version
+        cap = cls.get("cap_value")
+        what = (f"SlopeRMS ≤ {_num(cap * 1e6 if cap is not None else None)} µrad" if cls.get("cap") == "slope"
+                else "the band's terms, no cap")
     rows.append(("admissible errors", f"{what} <small>(alignment {html.escape(str(st.get('alignment')))}, "
                  f"PV on the {html.escape(str(ref))} reference)</small>", False))
+    if words.get("definition"):
+        rows.append(("class definition", f"<small>{html.escape(str(words['definition']))}</small>", False))
     wf = st.get("worst_pv_field")
     at = f"; worst field {html.escape(field_text(wf, field_kind))}" if wf else ""
+    cert = st.get("worst_pv_certified_waves")
     if not st.get("unbounded") and st.get("envelope_exists") is not False:
+        how = (f"certified ≤ {_num(cert)} λ: first order plus the margins, every check ray"
+               if cert is not None else f"certified first order ≤ {_num(st.get('worst_pv_first_order_waves'))} λ")
         rows.append(("worst PV inside the envelope", f"{_num(st.get('worst_pv_waves'))} λ {_ref(ref)} <small>(real "
-                     f"rays; certified first order ≤ {_num(st.get('worst_pv_first_order_waves'))} λ{at})</small>",
-                     _over(st.get("worst_pv_waves"), threshold * 1.01)))
+                     f"rays, the adversarial search; {how}{at})</small>", _over(st.get("worst_pv_waves"), threshold)))
     elif st.get("unbounded") and wf:
         rows.append(("worst field", html.escape(field_text(wf, field_kind)), False))
     rows.append(("worst PV of the band alone", f"{_num(st.get('class_worst_pv_waves'))} λ {_ref(ref)} <small>(no "
-                 "envelope, first order)</small>", False))
+                 "envelope; first order plus margins)</small>", False))
     if st.get("slope_star_urad") is not None:
         rows.append(("S* (any error passes below)", f"{_num(st.get('slope_star_urad'))} µrad", False))
-    if st.get("threshold_prime_waves") is not None:
-        rows.append(("W′ of the envelope", f"{_num(st.get('threshold_prime_waves'))} λ {_ref(ref)}", False))
+    if st.get("scale_sigma") is not None:
+        rows.append(("scale σ", f"{_num(st.get('scale_sigma'))} <small>(the certified envelope against the "
+                     "pointwise one)</small>", False))
+    tp = st.get("threshold_prime_waves")
+    if tp is not None and cert is None:
+        rows.append(("W′ of the envelope", f"{_num(tp)} λ {_ref(ref)}", False))
+    elif tp is not None and float(tp) < threshold:
+        rows.append(("certificate's target", f"{_num(tp)} λ <small>(W lowered by the real-ray loop)</small>", True))
     rows.append(("constant tolerance t0", f"± {_num(st.get('constant_tolerance_t0_um'))} µm <small>(no point of "
                  "the map is tighter)</small>", False))
-    if st.get("margin_waves") is not None:
+    if st.get("margin_max_waves") is not None:
+        rows.append(("largest margin beyond first order", f"{_num(st.get('margin_max_waves'))} λ <small>(up + down "
+                     "at the worst check ray: what real rays may add for the class's steepest local slope)</small>",
+                     False))
+    elif st.get("margin_waves") is not None:
         rows.append(("margin for the real-ray check", f"{_num(st.get('margin_waves'))} λ <small>(W − W′, reserved "
                      "for what first order leaves out)</small>", False))
     return rows
+
+
+def _band_unit_text(inp: dict, kind: str) -> str:
+    """What a band's LO:HI reads in, for the header: the class of a guaranteed run, Eq. 8 for a
+    paper run's slope bands."""
+    if inp.get("envelope") == "guaranteed" and inp.get("class"):
+        unit = {"slope-rms": "SlopeRMS µrad, uniform over the footprint", "slope-max": "max slope µrad",
+                "height-rms": "band RMS height nm"}.get(str(inp["class"]), str(inp["class"]))
+        return f", {unit}"
+    return ", SlopeRMS Eq. 8" if kind == "slope" else ", cycles per footprint diameter"
 
 
 def _over(v, limit) -> bool:
@@ -538,7 +566,7 @@ def run_report(run_dir, summary: dict, figures: dict, montecarlo: dict | None = 
                            if by_ref[r].get("worst_field") else "") + ")")
     parts.append(f'<p class="facts"><b>W = {fmt(W)} λ PV</b> at λ = {fmt(inp.get("wavelength_um"), 4)} µm · '
                  f'{nom_txt} · <b>bands</b> ({esc(kind)}'
-                 f'{", SlopeRMS Eq. 8" if kind == "slope" else ", cycles per footprint diameter"}): {esc(band_list)}</p>')
+                 f'{_band_unit_text(inp, kind)}): {esc(band_list)}</p>')
     nf = inp.get("n_fields")
     parts.append(f'<p class="facts">{nf} field{"" if nf == 1 else "s"} ({esc(str(inp.get("fields")))}) × '
                  f'{inp.get("rays_per_field")} rays ({esc(str(inp.get("pupil")))}) · basis {esc(str(inp.get("basis")))} '
