@@ -375,12 +375,28 @@ def test_exported_worst_error_checks_back(run, tmp_path):
     from surfvar.shop.check import check
     from surfvar.shop.export import export_run
 
+    from surfvar.shop.run_maps import run_bands
+
     export_run(run["dir"], tmp_path / "shop", "grid-sag", check=False)
-    f1 = next((tmp_path / "shop").glob("*_worst_f1.DAT"))
+    # the band's worst error (the analysis searches the fields nearest W; each is stored in its
+    # analysis field's slot), exported as worst_f<i>
+    (rb,) = run_bands(run["dir"])
+    i = rb.worst_field
+    f1 = next((tmp_path / "shop").glob(f"*_worst_f{i + 1}.DAT"))
     d = check(run["dir"], f1).to_dict()
-    want = run["summary"]["bands"][0]["forward_check"][0]
-    assert (d["fields"][0]["field_x"], d["fields"][0]["field_y"]) == (want["field_x"], want["field_y"])
-    assert d["fields"][0]["pv_waves"] == pytest.approx(want["pv_waves"], abs=1e-4)
+    # the same error traced directly (its exact sag as an overlay) on the check's own rays: the
+    # analysis pupil (the analysis recorded its PV on the denser check set)
+    import surfvar
+    from surfvar.analysis.engine import evaluate, prepare
+    from surfvar.analysis.guarantee import best_tilt_pv
+
+    s = run["summary"]
+    setup = prepare(surfvar.load("two-mirror"), int(s["inputs"]["surface"]), s["inputs"]["fields"],
+                    s["inputs"]["pupil"])
+    ev = evaluate(setup, next(w["error"] for w in rb.worst if w["field"] == i))
+    sl = slice(i * setup.R, (i + 1) * setup.R)
+    direct = best_tilt_pv(ev.T[sl], setup.pupil.px, setup.pupil.py) / setup.wavelength_mm
+    assert d["fields"][i]["pv_waves"] == pytest.approx(direct, abs=1e-4)
     assert d["pass"]
     # the worst error touches the envelope; the check's uniform-area piston/tilt fit differs from the
     # analysis' (orthogonal over the ray hits) by a fraction of a nanometre, so it may cross by that much

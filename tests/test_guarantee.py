@@ -157,6 +157,9 @@ def test_the_worst_errors_found_inside_the_envelope_pass_with_real_rays(small, h
     model = run.model(r.classes)
     s = model.surfaces[0]
     assert r.worst, "the adversarial search ran on no field"
+    # what the certificate proved: every field within W (a pair accepted above W, or a candidate
+    # pair left with only its cheap bound, shows here)
+    assert np.nanmax(r.bound) <= W * (1 + 1e-9)
     for w in r.worst:
         assert w.pv_waves <= W
         # the adversary's error is admissible: inside the maps at every check point, in the class
@@ -280,7 +283,11 @@ def test_the_box_strip_bound_is_the_linear_programme_optimum():
 
 @pytest.mark.truth("closed form: the exact optimum by an independent method, linprog (HiGHS) with every pupil point as a constraint")
 @pytest.mark.parametrize("seed", range(6))
-def test_best_tilt_pv_equals_the_full_linear_programme(seed):
+@pytest.mark.parametrize("working_set", [24, 1])
+def test_best_tilt_pv_equals_the_full_linear_programme(seed, working_set, monkeypatch):
+    from surfvar.analysis.guarantee import tilt
+
+    monkeypatch.setattr(tilt, "TILT_LP_SEED", working_set)     # 1: nearly everything by constraint generation
     rng = np.random.default_rng(seed)
     n = 3000
     r, th = np.sqrt(rng.uniform(0, 1, n)), rng.uniform(0, 2 * np.pi, n)
@@ -288,7 +295,7 @@ def test_best_tilt_pv_equals_the_full_linear_programme(seed):
     # a wavefront with a large tilt to remove and structure on both sides of the window
     T = 3.0 * px - 2.0 * py + 0.3 * (2 * r ** 2 - 1) + 0.1 * rng.normal(size=n) * (seed % 2) \
         + 0.2 * np.cos(3 * th) * r ** 3
-    pv, a, b, top, bot = best_tilt(T, px, py)
+    pv, a, b, top, bot = tilt.best_tilt(T, px, py)
     # variables c, tx, ty, t: minimize t with |T - c - tx px - ty py| <= t / 2
     M = np.stack([np.ones(n), px, py], axis=-1)
     A_ub = np.vstack([np.hstack([-M, -0.5 * np.ones((n, 1))]), np.hstack([M, -0.5 * np.ones((n, 1))])])
@@ -371,6 +378,36 @@ def test_a_gentler_band_is_never_narrower(small):
         dl = B @ bands[gentle].al[0] - B @ bands[steep].al[0]
         wider_everywhere = np.all(du >= -1e-12) and np.all(dl <= 1e-12)
         assert wider_everywhere or _width(bands[gentle]) > _width(bands[steep])
+
+
+def test_a_band_is_unbounded_only_when_its_class_alone_is_within_W(small):
+    """Across caps where the class alone crosses W: unbounded exactly when the exact class-alone
+    search (every field finished) stays within W."""
+    _, _, run, _ = small
+    cls = registry.get_class("slope-rms")
+    seen = set()
+    for hi in np.arange(5.0, 8.01, 0.25):
+        r = run.band(run.bind(cls, 0, float(hi)), W)
+        pv, _, upper = class_alone(run.model(r.classes), W, exact=True)
+        exact_max = float(np.max(pv))
+        if r.unbounded:
+            assert float(np.max(upper)) <= W and exact_max <= W, (hi, exact_max)
+        else:
+            assert float(np.max(upper)) > W, (hi, exact_max)
+        seen.add(r.unbounded)
+        if W < exact_max <= 1.05 * W:
+            seen.add("just above")
+    assert seen == {True, False, "just above"}, seen
+
+
+def test_a_nested_band_takes_the_wider_of_its_own_and_its_containers_envelope(small):
+    _, _, run, bands = small
+    r20 = bands[20.0]
+    own = run.band(run.bind(registry.get_class("slope-rms"), 0, 20.0), W)
+    # a narrower container (as a steeper band's is here) leaves the band's own envelope
+    narrow = ([a * 0.9 for a in own.au], [a * 0.9 for a in own.al])
+    r = run.band(run.bind(registry.get_class("slope-rms"), 0, 20.0), W, containing=narrow)
+    assert _width(r) == pytest.approx(_width(own), rel=1e-12) == pytest.approx(_width(r20), rel=1e-12)
 
 
 def test_no_envelope_below_the_nominal_with_its_margins_and_that_is_a_result(small):

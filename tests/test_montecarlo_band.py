@@ -94,6 +94,15 @@ def _best_tilt_pv(T, px, py):
     return D.max() - D.min()
 
 
+def test_the_guarantee_is_checked_on_the_dense_check_set_by_default(run):
+    """--coverage dense (the default): the check set is the analysis fields with the pupil twice
+    as dense (polar:12x6 -> polar:24x12), as the band file's conditions record."""
+    _, bf = _band_file(run, "slope_0_8")
+    cr = bf["stats"]["conditions"]["check_rays"]
+    assert cr["analysis_pupil"] == PUPIL and cr["pupil"] == "polar:24x12"
+    assert cr["rays"] >= 4 * cr["analysis_fields"] * 12 * 6
+
+
 def test_unbounded_band_accepts_every_error_and_none_escapes(run, setup):
     res = mc.montecarlo(run, bands=[UNBOUNDED], trials=256, seed=1, jobs=1)
     # traced on an independent, denser ray set than the analysis's; the re-trace below uses it

@@ -647,7 +647,7 @@ def _guaranteed_band(grun, setup: Setup, b: Band, threshold: float, cls_plugin, 
     bd = {"band": b.to_dict(), "stats": stats, "sides": sides, "labels_swapped": False,
           "seconds": time.perf_counter() - t0, "error_class": ecd,
           "forward_check": [dict(zip(("field_x", "field_y", "side", "pv_waves", "rms_waves"), r)) for r in fwd],
-          "worst_errors_mm": [[float(v) for v in w.coefficients[0]] for w in worst],
+          "worst_errors_mm": _worst_by_analysis_field(cr, worst),
           "worst_errors": [{"field": [float(cr.fx[w.field]), float(cr.fy[w.field])], "pv_waves": float(w.pv_waves),
                             "first_order_waves": float(w.first_order_waves),
                             "certified_waves": float(bound[w.field]), "steps": int(w.steps)} for w in worst],
@@ -660,6 +660,23 @@ def _guaranteed_band(grun, setup: Setup, b: Band, threshold: float, cls_plugin, 
     br = BandResult(b, None, None, None if env is None else g.au[0], None if env is None else g.al[0], False, stats,
                     sides, fwd, map_csv, time.perf_counter() - t0)
     return br, bd, env
+
+
+def _worst_by_analysis_field(cr, worst: list) -> list:
+    """``worst_errors_mm`` as the run-directory schema has it: one entry per analysis field (None
+    where that field was not searched), the coefficients on the band's basis. An error found on a
+    mid field (not an analysis field) takes the slot of the nearest analysis field when that slot
+    holds nothing worse; ``worst_errors`` keeps every error with its own field."""
+    na = int(np.sum(cr.analysis_field))
+    slots: list = [None] * na
+    pv = [-math.inf] * na
+    for w in worst:
+        f = int(w.field)
+        if not cr.analysis_field[f]:
+            f = int(np.argmin(np.hypot(cr.fx[:na] - cr.fx[w.field], cr.fy[:na] - cr.fy[w.field])))
+        if w.pv_waves > pv[f]:
+            slots[f], pv[f] = [float(v) for v in w.coefficients[0]], float(w.pv_waves)
+    return slots
 
 
 def _plugin_info(group: str, name: str) -> dict:

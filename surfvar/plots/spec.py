@@ -120,8 +120,12 @@ def spec_content(run_dir, band: str | None = None, test_wavelength_um: float = T
             continue
         st = bd.get("stats", {})
         ec = bd.get("error_class") or {}
-        unit = "µrad" if b.kind == "slope" else "cycles/D"
-        if ec.get("cap") == "slope":
+        unit = {"urad": "µrad", "nm": "nm"}.get(str((bd.get("error_class") or {}).get("unit")),
+                                                "µrad" if b.kind == "slope" else "cycles/D")
+        words = ec.get("words") or {}
+        if words.get("summary"):
+            cls = None                     # the class's own words (a guaranteed band) say all of it
+        elif ec.get("cap") == "slope":
             cls = f"SlopeRMS ≤ {float(ec['cap_value']) * 1e6:.4g} µrad over the footprint"
         elif ec:
             cls = f"errors made of the terms of spatial frequency {b.lo:g}–{b.hi:g} cycles per footprint diameter"
@@ -132,7 +136,8 @@ def spec_content(run_dir, band: str | None = None, test_wavelength_um: float = T
                    "none": "nothing removed (piston counts)"}.get(al, al)
         t0 = st.get("constant_tolerance_t0_um")
         bands.append({
-            "band": f"{b.lo:g}–{b.hi:g} {unit}", "key": b.key, "class": f"{cls}, {removed}", "alignment": al,
+            "band": f"{b.lo:g}–{b.hi:g} {unit}", "key": b.key,
+            "class": words["summary"] if cls is None else f"{cls}, {removed}", "alignment": al,
             "reference": ec.get("reference", "fixed"), "unbounded": bool(st.get("unbounded")),
             "slope_star_urad": st.get("slope_star_urad"), "t0_um": t0,
             "width_rms_um": st.get("variation_rms_um"), "loosest_um": st.get("loosest_um"),

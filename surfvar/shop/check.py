@@ -147,7 +147,7 @@ def _gradient(z: np.ndarray, dx: float, dy: float):
     return d(z, dx, 1), d(z, dy, 0)
 
 
-def class_value(band_dict: dict, smap: SurfaceMap) -> dict:
+def class_value(band_dict: dict, smap: SurfaceMap, band_file: dict | None = None) -> dict:
     """The measured residual's value in the band's admissible class (``band_dict["error_class"]``).
 
     ``smap``: the residual (piston and tilt removed as the class aligns them) on a regular grid,
@@ -171,7 +171,19 @@ def class_value(band_dict: dict, smap: SurfaceMap) -> dict:
            "pv_um": float(np.ptp(zz)) * 1e3 if zz.size else math.nan, "sampling_mm": min(abs(dx), abs(dy)),
            "alignment": ec.get("alignment"), "over": "the beam footprint, uniform area weight"}
     cap = ec.get("cap")
-    if cap == "slope":
+    ecf = (band_file or {}).get("error_class") or {}
+    if "name" in ecf and isinstance((band_file or {}).get("space"), dict):
+        # a guaranteed band: the class plugin measures the map itself (its own definition: the
+        # fit of the map to the band's basis over its grid, uniform weight)
+        from ..analysis.guarantee.space import bound_class
+
+        cls = bound_class(ecf, band_file)
+        X, Y = np.meshgrid(np.asarray(smap.x, float), np.asarray(smap.y, float))
+        val = float(cls.value(X[ok], Y[ok], z[ok], np.ones(int(ok.sum()))))
+        words = cls.words()
+        out.update(kind=cls.name, value=val, limit=float(cls.hi), unit=cls.unit,
+                   member=bool(val <= float(cls.hi) * (1 + 1e-9)), statement=words.get("summary", cls.name))
+    elif cap == "slope":
         lim = float(ec["cap_value"]) * 1e6
         out.update(kind="slope-rms", value=out["slope_rms_urad"], limit=lim, unit="urad",
                    member=bool(out["slope_rms_urad"] <= lim * (1 + 1e-9)),
@@ -230,7 +242,15 @@ def check(run_dir, measured, band: str | None = None, surface=None, units: str |
 
     m = read_measured(mpath, units=units, pixel_mm=pixel_mm, wavelength_um=wavelength_um)
     setup = prepare(system, k, inp["fields"], inp["pupil"], inp.get("wavelength_um"))
-    X, Y, mask = footprint_grid(setup)
+    if isinstance(bfile.get("space"), dict) and isinstance(bfile.get("error_class"), dict) \
+            and "name" in bfile["error_class"]:
+        # a guaranteed band: its own map grid (the beam of every check field), the one its class
+        # and its maps were defined on
+        from ..analysis.guarantee.space import band_space
+
+        _, (X, Y, mask) = band_space(bfile)
+    else:
+        X, Y, mask = footprint_grid(setup)
     fp = setup.footprint
     centre0 = (fp.cx, fp.cy)
     zg = np.full(X.shape, np.nan)
@@ -309,7 +329,7 @@ def check(run_dir, measured, band: str | None = None, surface=None, units: str |
     # 3. the class
     gx = X[0]
     gy = Y[:, 0]
-    cv = class_value(bd, SurfaceMap(gx, gy, res, meta={"what": "measured residual on the footprint grid"}))
+    cv = class_value(bd, SurfaceMap(gx, gy, res, meta={"what": "measured residual on the footprint grid"}), bfile)
 
     notes = []
     if unbounded:

@@ -119,6 +119,10 @@ class RunBand:
             return (f"paper envelope: least-squares upper/lower surfaces of the {b.get('kind')} band "
                     f"{b.get('lo'):g}..{b.get('hi'):g} {unit} (no admissible class)")
         c = self.error_class
+        words = c.get("words") or {}
+        if words.get("summary"):               # the class plugin's own statement (this version's bands)
+            return (str(words["summary"]).replace("≤", "<=").replace("µ", "u").replace("–", "-")
+                    .replace("∞", "inf"))      # file headers stay ASCII
         cap = c.get("cap")
         what = {"slope": "SlopeRMS (Eq. 8, over the footprint rays)", "slope-max": "largest local slope",
                 "height-rms": "RMS height"}.get(str(cap), str(cap))

@@ -63,14 +63,14 @@ mutations:
     file: surfvar/analysis/guarantee/envelope.py
     find: "unbounded = bool(np.all(quick <= target))"
     replace: "unbounded = bool(np.all(quick <= 1.05 * target))"
-    tests: [tests/test_guarantee.py, -k, "unbounded_band_really or class_alone_is or independent_solver"]
+    tests: [tests/test_guarantee.py, -k, "unbounded_only or unbounded_band_really"]
   - name: nested-band-takes-the-narrower
     file: surfvar/analysis/guarantee/envelope.py
     find: "if containing is not None and _width(containing[0], containing[1], self.weights) > \\"
     replace: "if containing is not None and _width(containing[0], containing[1], self.weights) < \\"
-    tests: [tests/test_guarantee.py, -k, gentler]
+    tests: [tests/test_guarantee.py, -k, "gentler or nested_band_takes"]
   - name: coverage-analysis-rays-only
     file: surfvar/analysis/tolerance.py
     find: 'dense=coverage == "dense"'
     replace: "dense=False"
-    tests: [tests/test_guarantee.py]
+    tests: [tests/test_montecarlo_band.py, -k, dense_check_set]

@@ -142,3 +142,14 @@ def unpack_mask(text: str, n: int) -> np.ndarray:
 
     bits = np.unpackbits(np.frombuffer(base64.b64decode(text), dtype=np.uint8))[: n * n]
     return bits.astype(bool).reshape(n, n)
+
+
+def bound_class(class_dict: dict, band_file: dict):
+    """A guaranteed band's admissible class rebound on its own space from its band file
+    (``error_class`` and ``space``): the same bits in every process, and what ``surfvar check``
+    measures a map with."""
+    from ... import registry
+
+    opts = dict(class_dict.get("options") or {})
+    space, _ = band_space(band_file, opts)
+    return registry.get_class(class_dict["name"]).bind(space, float(class_dict["lo"]), float(class_dict["hi"]), opts)

@@ -12,6 +12,7 @@ import numpy as np
 __all__ = ["best_tilt_pv", "best_tilt", "lsq_tilt", "TILT_LP_SEED"]
 
 TILT_LP_SEED = 24     # pupil points from each end in the best-tilt LP's first working set
+TILT_LP_ADD = 24      # violated points added per round (the worst first)
 
 
 def best_tilt(T, px, py):
@@ -53,7 +54,7 @@ def best_tilt(T, px, py):
         a, b, h, lo = r.x
         D = T - a * px - b * py
         pv = float(D.max() - D.min()) * span
-        if pv < best[0]:
+        if pv <= best[0]:               # ties: the latest LP's tilt and its supports belong together
             best = (pv, a, b)
             m = np.asarray(r.ineqlin.marginals, float)
             nw = work.size
@@ -66,7 +67,7 @@ def best_tilt(T, px, py):
         out = out[~np.isin(out, work)]
         if out.size == 0:
             break
-        add = out[np.argsort(-np.maximum(D[out] - h, lo - D[out]), kind="stable")[:TILT_LP_SEED]]
+        add = out[np.argsort(-np.maximum(D[out] - h, lo - D[out]), kind="stable")[:TILT_LP_ADD]]
         work = np.union1d(work, add)
     pv, a, b = best
     D0 = T0 - (a * span) * px - (b * span) * py

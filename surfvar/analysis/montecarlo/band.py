@@ -24,26 +24,17 @@ from .constants import BLOCK
 from .context import RayContext
 from .kernels import dmm
 from .overlay import OverlayModel, overlay_model
+from ..guarantee.space import bound_class
 from .sampler import trial_rng
 
 #: Recorded in montecarlo.yaml and in the resume hash of a band-sampler run.
 BAND_SAMPLER_VERSION = "band/2"   # /2: the class plugins draw (uniform basis over the footprint)
 
 
-def _bound_class(cd: dict, bfile: dict):
-    """The band's admissible class rebound on its space (the same bits in every process)."""
-    from ... import registry
-    from ..guarantee.space import band_space
-
-    opts = dict(cd.get("options") or {})
-    space, _ = band_space(bfile, opts)
-    return registry.get_class(cd["name"]).bind(space, float(cd["lo"]), float(cd["hi"]), opts)
-
-
 def class_setup(ctx: RayContext, entry: dict, threshold: float, analysis_setup=None) -> dict:
     """The parts of a band's trial distribution computed once in the calling process and sent to
     every worker: the class description (each worker rebinds the class plugin on the band's
-    space, :func:`_bound_class`) and the law (the class's own ``draw``: a measure uniform in
+    space, :func:`surfvar.analysis.guarantee.space.bound_class`) and the law (the class's own ``draw``: a measure uniform in
     ``[LO, HI]``)."""
     bfile = entry.get("file") or {}
     cd = bfile.get("error_class")
@@ -52,7 +43,7 @@ def class_setup(ctx: RayContext, entry: dict, threshold: float, analysis_setup=N
                          "envelope (a run of an earlier surfvar, or of --envelope paper): run `surfvar analyze` again "
                          "(or use --sampler stress for a paper run)")
     unbounded = bool(entry["summary"].get("stats", {}).get("unbounded", False))
-    cls = _bound_class(cd, bfile)
+    cls = bound_class(cd, bfile)
     law = {"scale": "class", "class": cd["name"], "measure": getattr(cls, "quantity", ""), "unit": cd.get("unit"),
            "range": [float(cd["lo"]), float(cd["hi"])],
            "rule": "xi ~ N(0, I) over the class's terms, whitened by its ellipsoid, scaled so that the class's own "
@@ -71,7 +62,7 @@ def band_model(ctx: RayContext, spec: dict) -> OverlayModel:
     model = overlay_model(ctx, err, spec["key"])
     cs = spec["class_setup"]
     cd = cs["class"]
-    cls = _bound_class(cd, {"error_surface": es, "space": cs["space"]})
+    cls = bound_class(cd, {"error_surface": es, "space": cs["space"]})
     Bg = err.design(ctx.grid_x, ctx.grid_y, derivatives=False)[0]
     Bc = np.ascontiguousarray(np.vstack([model.B0, Bg]))          # check points: ray hits, map grid
     data = {"sampler": "band", "Bc": Bc, "terms": np.asarray(cls.terms, np.intp), "cls": cls,
