@@ -133,12 +133,23 @@ def test_report_renders_the_guaranteed_envelope_keys(run, tmp_path):
     page = plots.run_report(tmp_path, s, {"bands": {}}, m)
     text = page.read_text(encoding="utf-8")
     top = text[:text.index("<h2")]
+    # a band of this version: the certified bound, the class's own words, σ and the largest margin
+    s2 = copy.deepcopy(s)
+    s2["bands"][1]["stats"].update(worst_pv_certified_waves=0.5998, scale_sigma=1.0219, margin_max_waves=0.0172)
+    s2["bands"][1]["error_class"] = {"name": "slope-max", "words": {"summary": "max slope ≤ 60 µrad over the hull",
+                                                                    "definition": "|∇e| ≤ S at every point"}}
+    top2 = plots.run_report(tmp_path / "v2", s2, {"bands": {}}, m).read_text(encoding="utf-8")
+    top2 = top2[:top2.index("<h2")]
+    assert ("certified ≤ 0.5998 λ: first order plus the margins, every check ray; worst field (0.25°, -0.5°)"
+            in top2)
+    assert "max slope ≤ 60 µrad over the hull" in top2 and "|∇e| ≤ S at every point" in top2
+    assert "1.022" in top2 and "0.0172 λ" in top2
     assert "Any error of this band passes: worst PV 0.4123 λ ≤ W 0.6 λ" in top
     assert "there is no envelope to draw" in text
     assert "guaranteed (every admissible error inside passes)" in top
     assert "0.1357 µm" in top and "0.2468 µm" in top and "0.0123 µm" in top
-    assert ("0.6031 λ <small>best-tilt reference</small> <small>(real rays; certified first order ≤ 0.5999 λ; "
-            "worst field (0.25°, -0.5°))</small>") in top
+    assert ("0.6031 λ <small>best-tilt reference</small> <small>(real rays, the adversarial search; certified first "
+            "order ≤ 0.5999 λ; worst field (0.25°, -0.5°))</small>") in top
     assert "SlopeRMS ≤ 60 µrad" in top and "best-tilt reference" in top and "1.234 λ" in top
     assert "± 0.0369 µm" in top and "0.61 λ" in top
     # the nominal on the band's reference, beside the band's PVs

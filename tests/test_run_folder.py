@@ -187,12 +187,16 @@ def test_a_band_without_envelope_exits_3_and_names_the_smallest_W(tmp_path):
     st = yaml.safe_load((run / "summary.yaml").read_text(encoding="utf-8"))["bands"][0]["stats"]
     assert st["envelope_exists"] is False and st["trusted"] is False
     # the on-axis field of a rotationally symmetric mirror has no tilt to remove: its best-tilt PV
-    # is the tracer's PV to chief
-    pv = surfvar.trace(surfvar.load(str(MIRROR)), fields="0,0", pupil="polar:12x8").results[0].pv
-    assert st["smallest_threshold_waves"] == pytest.approx(pv, rel=1e-9)
+    # is the tracer's PV to chief, here on the guarantee's check pupil (twice as dense); the
+    # smallest W adds at most the margins for the band's steepest slopes
+    pv = surfvar.trace(surfvar.load(str(MIRROR)), fields="0,0", pupil="polar:24x16").results[0].pv
+    w_min = st["smallest_threshold_waves"]
+    assert pv - 1e-9 <= w_min <= pv + st["margin_max_waves"] + 1e-9
+    assert st["margin_max_waves"] > 0
     text = " ".join(r.stdout.split())
-    assert f"no envelope: the nominal system alone reaches {pv:.4f} λ PV on the best-tilt reference" in text
-    assert f"the smallest W for which an envelope exists is {pv:.4f} λ" in text
+    assert (f"no envelope: the nominal system with its margins for the band's steepest slopes reaches {w_min:.4f} λ PV "
+            "on the best-tilt reference") in text
+    assert f"the smallest W for which an envelope exists is {w_min:.4f} λ" in text
 
 
 @needs_mirror

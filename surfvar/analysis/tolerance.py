@@ -114,7 +114,8 @@ def band_warnings(band: dict, sides: dict, threshold: float, stats: dict | None 
         pv = stats.get("worst_pv_waves")
         if stats.get("envelope_exists") is False:
             w_min = stats.get("smallest_threshold_waves")
-            out.append(f"no envelope: the nominal system alone reaches {_fmt4(w_min)} λ PV on the "
+            out.append(f"no envelope: the nominal system with its margins for the band's steepest slopes reaches "
+                       f"{_fmt4(w_min)} λ PV on the "
                        f"{stats.get('reference', 'fixed')} reference, above W = {threshold:g} λ, so no error of the band "
                        f"can be allowed; the smallest W for which an envelope exists is {_fmt4(w_min)} λ")
             return out

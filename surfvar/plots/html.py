@@ -272,7 +272,7 @@ def band_rows(bd: dict, threshold: float, mc: dict | None, trad: dict | None, su
     ref = st.get("reference") or "fixed"
     by_ref = (summary or {}).get("nominal_pv_by_reference") or {}
     if st.get("envelope_exists") is False:
-        rows.append(("result", f"no envelope exists: the nominal system alone reaches "
+        rows.append(("result", f"no envelope exists: the nominal system with its margins reaches "
                      f"{_num(st.get('smallest_threshold_waves'))} λ {_ref(ref)}, above W {fmt(threshold)} λ (the smallest "
                      "W with an envelope)", True))
     elif unbounded:
