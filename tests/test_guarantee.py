@@ -499,6 +499,7 @@ def two_mirror():
     return sysm, k, setup, run, {8.0: r8, 1.5: r15}
 
 
+@pytest.mark.slow       # two-mirror M2 at full size (~1 min); CI runs the slow tests
 @pytest.mark.truth("law: real rays (the tracer, not the first-order model): the shared counterexample (../shared/cases) traced by the tracer inside the "
                    "envelope of commit 02f35c4 (pinned) and against today's")
 def test_the_shared_counterexample_breaks_the_old_envelope_and_not_the_new(two_mirror):
@@ -544,6 +545,7 @@ def test_the_shared_counterexample_breaks_the_old_envelope_and_not_the_new(two_m
             assert best_tilt_pv(T, run.cr.px[sl], run.cr.py[sl]) / run.cr.wavelength_mm <= 0.6
 
 
+@pytest.mark.slow       # two-mirror M2 at full size (~1 min); CI runs the slow tests
 @pytest.mark.truth("law: real rays (the tracer, not the first-order model): the class's steepest errors at ≥ 100 rays of two-mirror M2 traced by the tracer")
 @pytest.mark.parametrize("hi", [8.0, 1.5])
 def test_the_margins_hold_on_two_mirror_for_100_steepest_errors(two_mirror, hi):
@@ -555,6 +557,7 @@ def test_the_margins_hold_on_two_mirror_for_100_steepest_errors(two_mirror, hi):
     assert ratios.max() <= 1.0
 
 
+@pytest.mark.slow       # two-mirror M2 at full size (~1 min); CI runs the slow tests
 @pytest.mark.truth("law: real rays (the tracer, not the first-order model): the analysis's adversary against the tracer and against random admissible errors")
 @pytest.mark.parametrize("hi", [8.0, 1.5])
 def test_the_adversary_on_two_mirror_stays_below_W_and_beats_random_errors(two_mirror, hi):
