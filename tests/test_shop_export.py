@@ -356,5 +356,10 @@ def test_guaranteed_run_worst_error_round_trips_in_both_formats(tmp_path):
         names = [f["map"] for f in b["files"]]
         if yaml.safe_load((run / "summary.yaml").read_text())["bands"][0]["stats"].get("unbounded") is False:
             assert names[:2] == ["upper", "lower"]
-        assert sum(n.startswith("worst_f") for n in names) == 9
+        # one file per stored worst error: the analysis searches the fields nearest W and keeps each
+        # in its analysis field's slot (None elsewhere)
+        bfile = yaml.safe_load((run / "bands" / "slope_1_1p5.yaml").read_text())
+        stored = [i for i, a in enumerate(bfile["worst_errors_mm"]) if a is not None]
+        assert len(bfile["worst_errors_mm"]) == 9 and stored
+        assert sorted(n for n in names if n.startswith("worst_f")) == sorted(f"worst_f{i + 1}" for i in stored)
         assert b["prescription"]["check"]["max_abs_difference_waves"] < TOL_WAVES
