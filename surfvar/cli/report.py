@@ -110,7 +110,7 @@ def report_run(run: Path, quiet: bool = False) -> list:
                 # the worst errors' PV is on the band's class reference; the nominal on the same one
                 ref = st.get("reference") or "fixed"
                 nom = (by_ref.get(ref) or {}).get("per_field") or (nominal_pv if ref == "fixed" else None)
-                what = "worst error per field, real rays"
+                what = "worst error of each searched field, real rays"
             else:
                 ref, nom = "chief", nominal_pv
                 what = "band surfaces, traced the normal way"

@@ -78,7 +78,7 @@ def forward_pv(csv_path, path, threshold: float, nominal_pv=None, field_kind: st
     ticks = np.arange(nF)
     ax.set_xticks(ticks)
     ax.set_xticklabels([f"{fmt(a, 3)},{fmt(b, 3)}" for a, b in fields], rotation=90, fontsize=7)
-    ax.set_xlabel(f"field (x, y in{unit.strip() and ' ' + unit.strip() or ''}), in analysis order")
+    ax.set_xlabel(f"field (x, y in{unit.strip() and ' ' + unit.strip() or ''}), in the order of the forward check")
     ref_label = {"chief": "PV to chief", "best-tilt": "PV, best-tilt reference", "fixed": "PV, fixed reference"}
     ax.set_ylabel(f"wavefront {ref_label.get(reference, 'PV, ' + str(reference) + ' reference')} (waves)")
     ax.grid(True, axis="y", lw=0.3, alpha=0.6)
