@@ -137,7 +137,7 @@ def report_run(run: Path, quiet: bool = False) -> list:
             mc_doc = None
     if isinstance(mc_doc, dict):
         # only the bands this run's summary lists (montecarlo.yaml may keep earlier ones)
-        keys_now = {Band(float(bd["band"]["lo"]), float(bd["band"]["hi"]), bd["band"].get("kind", "slope")).key
+        keys_now = {Band.from_dict(bd["band"]).key
                     for bd in summary.get("bands", [])}
         mc_doc = dict(mc_doc, bands=[m for m in mc_doc.get("bands", []) if m.get("key") in keys_now])
         mc_figs = plots.montecarlo_figures(run, mc_doc)

@@ -111,12 +111,12 @@ def spec_content(run_dir, band: str | None = None, test_wavelength_um: float = T
     trad = (mc or {}).get("traditional") or {}
     s90 = (mc or {}).get("traditional_sigma_90_um") or trad.get("sigma_90_um")
     kind = inp.get("band_kind", "slope")
-    want = None if band is None else parse_band(band, kind).key
+    want = None if band is None else parse_band(band, kind)
     bands = []
     name = inp.get("system") or system.name or "system"
     for bd in summary.get("bands", []):
-        b = Band(float(bd["band"]["lo"]), float(bd["band"]["hi"]), bd["band"].get("kind", kind))
-        if want is not None and b.key != want:
+        b = Band.from_dict({"kind": kind, **bd["band"]})
+        if want is not None and b.key != want.key and (b.lo, b.hi) != (want.lo, want.hi):
             continue
         st = bd.get("stats", {})
         ec = bd.get("error_class") or {}

@@ -64,7 +64,7 @@ def _select_band(run: Path, summary: dict, band: str | None) -> dict:
     if not bands:
         raise InputError(f"{run}: summary.yaml lists no bands")
     kind = summary["inputs"].get("band_kind", "slope")
-    have = [(Band(float(b["band"]["lo"]), float(b["band"]["hi"]), b["band"].get("kind", kind)), b) for b in bands]
+    have = [(Band.from_dict({"kind": kind, **b["band"]}), b) for b in bands]
     names = ", ".join(f"{b.lo:g}:{b.hi:g}" for b, _ in have)
     if band is None:
         if len(have) > 1:
@@ -72,7 +72,8 @@ def _select_band(run: Path, summary: dict, band: str | None) -> dict:
         return have[0][1]
     want = parse_band(band, kind)
     for b, bd in have:
-        if b.key == want.key:
+        # by key, or by range (a band of another class than slope-rms has its class in its key)
+        if b.key == want.key or (b.lo == want.lo and b.hi == want.hi):
             return bd
     raise InputError(f"{run}: band {band!r} is not in the run; bands analyzed: {names}")
 
@@ -83,7 +84,7 @@ def _band_file(run: Path, bd: dict) -> dict:
     from ..analysis.bands import Band
     from ..analysis.rundir import RunDir
 
-    b = Band(float(bd["band"]["lo"]), float(bd["band"]["hi"]), bd["band"].get("kind", "slope"))
+    b = Band.from_dict(bd["band"])
     p = RunDir(run).band(b.key)
     if not p.is_file():
         raise InputError(f"{run}: band {b.label} has no {p.relative_to(run)} (the band's maps)")
